@@ -1,0 +1,10 @@
+"""sb3-ald: Actor-Learner Distillation for Stable-Baselines3.
+
+Importing the package registers the paper's environments with gymnasium
+(IMaze-9-v0, IMaze-15-v0, MetaFetch-3-v0, MetaFetch-4-v0).
+"""
+
+import envs  # noqa: F401  (registers the environments)
+from sb3_ald.version import __version__
+
+__all__ = ["__version__"]
