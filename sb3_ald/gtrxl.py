@@ -1,0 +1,231 @@
+"""Gated Transformer-XL (Parisotto et al., 2019, "Stabilizing Transformers for Reinforcement Learning").
+
+Pure PyTorch, time-major (``[T, B, ...]``) like Stable-Baselines3's recurrent policies. Each layer keeps
+the last ``mem_len`` hidden states that entered it as a detached memory, attends over
+``concat(memory, segment)`` with Transformer-XL relative positional attention, and never lets
+attention cross an episode boundary.
+"""
+
+from typing import NamedTuple
+
+import torch as th
+from torch import nn
+
+
+class GTrXLMemory(NamedTuple):
+    """
+    Recurrent state of a :class:`GTrXL`, carried between calls.
+
+    :param states: Hidden states that entered each layer, oldest first,
+        shape ``[n_layers, mem_len, batch_size, d_model]``, always detached.
+    :param valid: ``valid[j, b]`` is True iff memory slot ``j`` of column ``b`` belongs to the episode
+        that column ``b`` was in at its last step, shape ``[mem_len, batch_size]``. Attention is masked
+        with it (zeroing ``states`` would not suffice: zeroed keys still draw attention through the
+        positional term).
+    """
+
+    states: th.Tensor
+    valid: th.Tensor
+
+    def select(self, batch_idx: th.Tensor | slice | int | list[int]) -> "GTrXLMemory":
+        """Memory of the given batch columns (``tuple.index`` is taken, hence the name)."""
+        if isinstance(batch_idx, int):
+            batch_idx = [batch_idx]
+        return GTrXLMemory(self.states[:, :, batch_idx], self.valid[:, batch_idx])
+
+    def to(self, device: th.device | str) -> "GTrXLMemory":
+        return GTrXLMemory(self.states.to(device), self.valid.to(device))
+
+
+class GRUGate(nn.Module):
+    """
+    GRU-type gating layer ``g(x, y)`` replacing the residual connection ``x + y``.
+
+    ``r = sigmoid(W_r y + U_r x)``, ``z = sigmoid(W_z y + U_z x - b_g)``,
+    ``h = tanh(W_g y + U_g (r * x))``, ``g = (1 - z) * x + z * h``.
+    A positive ``gate_bias`` ``b_g`` keeps ``z`` small at init, so the layer starts close to the identity.
+
+    :param dim: Feature dimension of ``x`` and ``y``.
+    :param gate_bias: The fixed bias ``b_g`` subtracted in the update gate.
+    """
+
+    def __init__(self, dim: int, gate_bias: float) -> None:
+        super().__init__()
+        self.w = nn.Linear(dim, 3 * dim, bias=False)
+        self.u_rz = nn.Linear(dim, 2 * dim, bias=False)
+        self.u_g = nn.Linear(dim, dim, bias=False)
+        self.gate_bias = gate_bias
+
+    def forward(self, x: th.Tensor, y: th.Tensor) -> th.Tensor:
+        w_r, w_z, w_g = self.w(y).chunk(3, dim=-1)
+        u_r, u_z = self.u_rz(x).chunk(2, dim=-1)
+        r = th.sigmoid(w_r + u_r)
+        z = th.sigmoid(w_z + u_z - self.gate_bias)
+        h = th.tanh(w_g + self.u_g(r * x))
+        return x + z * (h - x)
+
+
+class GTrXLBlock(nn.Module):
+    """
+    One GTrXL layer with identity-map reordering: ``x = g1(x, relu(attn(LN(x))))``, then
+    ``x = g2(x, relu(mlp(LN(x))))``. LayerNorm only sits on the sublayer branches, so the gated
+    path from input to output stays un-normalised.
+
+    :param d_model: Width of the residual stream.
+    :param n_heads: Number of attention heads.
+    :param head_dim: Width of each head.
+    :param mlp_dim: Hidden width of the position-wise MLP.
+    :param gate_bias: Update-gate bias of both gates.
+    """
+
+    def __init__(self, d_model: int, n_heads: int, head_dim: int, mlp_dim: int, gate_bias: float) -> None:
+        super().__init__()
+        self.n_heads = n_heads
+        self.head_dim = head_dim
+        self.scale = head_dim**-0.5
+        inner = n_heads * head_dim
+        self.attn_norm = nn.LayerNorm(d_model)
+        self.q_proj = nn.Linear(d_model, inner, bias=False)
+        self.kv_proj = nn.Linear(d_model, 2 * inner, bias=False)
+        self.r_proj = nn.Linear(d_model, inner, bias=False)
+        # Transformer-XL's global content (u) and position (v) biases, replacing the query term
+        # of the absolute-position attention for keys and relative positions respectively.
+        self.u = nn.Parameter(th.zeros(n_heads, head_dim))
+        self.v = nn.Parameter(th.zeros(n_heads, head_dim))
+        self.out_proj = nn.Linear(inner, d_model)
+        self.attn_gate = GRUGate(d_model, gate_bias)
+        self.mlp_norm = nn.LayerNorm(d_model)
+        self.mlp = nn.Sequential(nn.Linear(d_model, mlp_dim), nn.ReLU(), nn.Linear(mlp_dim, d_model))
+        self.mlp_gate = GRUGate(d_model, gate_bias)
+
+    def forward(
+        self, x: th.Tensor, memory: th.Tensor, pos_emb: th.Tensor, rel_index: th.Tensor, mask: th.Tensor
+    ) -> th.Tensor:
+        """
+        :param x: Segment inputs ``[T, B, d_model]``.
+        :param memory: Memory of this layer ``[M, B, d_model]``.
+        :param pos_emb: Sinusoid embedding of the distances ``0 .. M+T-1``, ``[M+T, d_model]``.
+        :param rel_index: ``rel_index[b, h, t, k]`` = distance from query ``t`` to key ``k``
+            (clamped at 0 where masked), ``[B, n_heads, T, M+T]``.
+        :param mask: True where query ``t`` may attend to key ``k``, ``[B, 1, T, M+T]``.
+        :return: Layer output ``[T, B, d_model]``.
+        """
+        seg_len, batch_size, _ = x.shape
+        normed = self.attn_norm(th.cat((memory, x), dim=0))
+        q = self.q_proj(normed[memory.shape[0] :]).view(seg_len, batch_size, self.n_heads, self.head_dim)
+        k, v = self.kv_proj(normed).view(-1, batch_size, 2 * self.n_heads, self.head_dim).chunk(2, dim=2)
+        r = self.r_proj(pos_emb).view(-1, self.n_heads, self.head_dim)
+
+        content = th.einsum("tbhd,kbhd->bhtk", q + self.u, k)
+        # Score of every query against every distance, then pick each key's distance.
+        position = th.einsum("tbhd,jhd->bhtj", q + self.v, r).gather(-1, rel_index)
+        scores = ((content + position) * self.scale).masked_fill(~mask, float("-inf"))
+        attn = th.einsum("bhtk,kbhd->tbhd", scores.softmax(dim=-1), v)
+
+        y = self.out_proj(attn.reshape(seg_len, batch_size, -1))
+        x = self.attn_gate(x, th.relu(y))
+        return self.mlp_gate(x, th.relu(self.mlp(self.mlp_norm(x))))
+
+
+class GTrXL(nn.Module):
+    """
+    Gated Transformer-XL over a time-major segment, with a per-layer memory of past hidden states.
+
+    One call processes a whole ``T``-step segment at once; calling it on consecutive segments with the
+    returned memory gives the same outputs as one call on their concatenation as long as no query
+    needs a key more than ``mem_len`` steps in the past.
+
+    :param input_dim: Size of the input features.
+    :param d_model: Width of the residual stream and of the output.
+    :param n_layers: Number of GTrXL layers.
+    :param n_heads: Number of attention heads.
+    :param head_dim: Width of each head.
+    :param mem_len: Number of past hidden states kept per layer (0: attend within the segment only).
+    :param gate_bias: Update-gate bias ``b_g``; positive values initialise each layer near the identity.
+    :param mlp_dim: Hidden width of the position-wise MLP; defaults to ``d_model``, which keeps
+        acting cheap (the attention, not the MLP, is what gives the model its memory).
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        d_model: int = 256,
+        n_layers: int = 2,
+        n_heads: int = 8,
+        head_dim: int = 32,
+        mem_len: int = 64,
+        gate_bias: float = 2.0,
+        mlp_dim: int | None = None,
+    ) -> None:
+        super().__init__()
+        mlp_dim = d_model if mlp_dim is None else mlp_dim
+        for name, value, minimum in (
+            ("input_dim", input_dim, 1),
+            ("d_model", d_model, 1),
+            ("n_layers", n_layers, 1),
+            ("n_heads", n_heads, 1),
+            ("head_dim", head_dim, 1),
+            ("mem_len", mem_len, 0),
+            ("mlp_dim", mlp_dim, 1),
+        ):
+            if value < minimum:
+                raise ValueError(f"{name} must be >= {minimum}, got {value}")
+        self.input_dim = input_dim
+        self.d_model = d_model
+        self.n_layers = n_layers
+        self.n_heads = n_heads
+        self.mem_len = mem_len
+        self.input_proj = nn.Linear(input_dim, d_model)
+        self.layers = nn.ModuleList(
+            GTrXLBlock(d_model, n_heads, head_dim, mlp_dim, gate_bias) for _ in range(n_layers)
+        )
+        # Derived from the constructor arguments, so kept out of the state dict.
+        inv_freq = 1.0 / (10000.0 ** (th.arange(0, d_model, 2, dtype=th.float32) / d_model))
+        self.register_buffer("inv_freq", inv_freq, persistent=False)
+
+    def initial_memory(self, batch_size: int, device: th.device | str | None = None) -> GTrXLMemory:
+        """Empty memory: every slot invalid, so nothing before the first step can be attended to."""
+        weight = self.input_proj.weight
+        device = weight.device if device is None else device
+        return GTrXLMemory(
+            states=th.zeros(
+                self.n_layers, self.mem_len, batch_size, self.d_model, dtype=weight.dtype, device=device
+            ),
+            valid=th.zeros(self.mem_len, batch_size, dtype=th.bool, device=device),
+        )
+
+    def forward(
+        self, x: th.Tensor, memory: GTrXLMemory, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, GTrXLMemory]:
+        """
+        :param x: Inputs ``[T, B, input_dim]``, ``T >= 1``.
+        :param memory: Memory from :meth:`initial_memory` or from the previous call.
+        :param episode_starts: ``[T, B]``, non-zero where the step is the first of a new episode.
+        :return: Outputs ``[T, B, d_model]`` and the memory to pass to the next call.
+        """
+        seg_len, batch_size, _ = x.shape
+        mem_slots = memory.states.shape[1]
+        n_keys = mem_slots + seg_len
+        device = x.device
+
+        # Episode ids: segment steps count the starts so far; valid memory is episode 0, invalid
+        # memory -1, which no query has. A query may attend to a key iff both share an id and the
+        # key is not in its future; the diagonal always qualifies, so no row is fully masked.
+        query_ids = th.cumsum((episode_starts != 0).to(th.long), dim=0)
+        key_ids = th.cat((memory.valid.to(th.long) - 1, query_ids), dim=0)
+        distance = (th.arange(seg_len, device=device) + mem_slots)[:, None] - th.arange(n_keys, device=device)
+        mask = (query_ids.T[:, :, None] == key_ids.T[:, None, :]) & (distance >= 0)
+        rel_index = distance.clamp(min=0).expand(batch_size, self.n_heads, seg_len, n_keys)
+        phase = th.arange(n_keys, device=device, dtype=self.inv_freq.dtype)[:, None] * self.inv_freq
+        pos_emb = th.cat((phase.sin(), phase.cos()), dim=-1)[:, : self.d_model]
+
+        hidden = self.input_proj(x)
+        layer_inputs = []
+        for layer, layer_memory in zip(self.layers, memory.states, strict=True):
+            layer_inputs.append(hidden)
+            hidden = layer(hidden, layer_memory, pos_emb, rel_index, mask[:, None])
+
+        keep = slice(max(n_keys - self.mem_len, 0), n_keys)
+        states = th.cat((memory.states, th.stack(layer_inputs)), dim=1)[:, keep].detach()
+        valid = (key_ids == query_ids[-1])[keep]
+        return hidden, GTrXLMemory(states, valid)
