@@ -1,0 +1,250 @@
+"""Loss functions for the ALD learner: V-trace targets, V-MPO and distillation losses.
+
+All functions work on plain torch tensors so they can be tested in isolation and reused by
+both the learner (V-MPO) and the actor-learner distillation step (``categorical_kl`` gives
+KL(pi_A || pi_L) and ``value_distillation_loss`` the value distillation term).
+"""
+
+import math
+from typing import NamedTuple
+
+import torch as th
+import torch.nn.functional as F
+
+# Keeps eta strictly positive, so A / eta stays finite even when softplus underflows.
+ETA_EPSILON = 1e-8
+
+
+class VTraceReturns(NamedTuple):
+    """V-trace outputs, both time-major ``[T, B]`` and without grad."""
+
+    vs: th.Tensor
+    advantages: th.Tensor
+
+
+class VMPOLoss(NamedTuple):
+    """V-MPO loss terms; ``total`` is the one to backpropagate, the rest are for logging.
+
+    ``selected`` and ``weights`` have the flattened batch shape ``[N]``: the mask of samples in
+    the top-advantage group and their psi weights (zero outside the group).
+    """
+
+    total: th.Tensor
+    policy_loss: th.Tensor
+    eta_loss: th.Tensor
+    alpha_loss: th.Tensor
+    kl: th.Tensor
+    eta: th.Tensor
+    alpha: th.Tensor
+    selected: th.Tensor
+    weights: th.Tensor
+
+
+def inverse_softplus(x: float) -> float:
+    """Return ``y`` with ``softplus(y) == x``, to initialise the dual parameters (e.g. eta = 1)."""
+    if x <= 0:
+        raise ValueError(f"inverse_softplus needs x > 0, got x={x}")
+    # log(exp(x) - 1) written so that it does not overflow for large x
+    return x + math.log(-math.expm1(-x))
+
+
+def categorical_kl(p_logits: th.Tensor, q_logits: th.Tensor) -> th.Tensor:
+    """Per-sample KL(p || q) between categoricals given by logits over the last dim.
+
+    Uses log_softmax, so large logits stay finite. ALD uses it for KL(pi_A || pi_L) and V-MPO
+    for KL(pi_target || pi); callers detach whichever side must not receive gradient.
+    """
+    p_log_probs = F.log_softmax(p_logits, dim=-1)
+    q_log_probs = F.log_softmax(q_logits, dim=-1)
+    return (p_log_probs.exp() * (p_log_probs - q_log_probs)).sum(dim=-1)
+
+
+def _masked_mean(x: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+    if mask is None:
+        return x.mean()
+    if mask.shape != x.shape:
+        raise ValueError(f"mask shape {tuple(mask.shape)} does not match {tuple(x.shape)}")
+    if not mask.any():
+        raise ValueError("mask selects no samples")
+    return x[mask.bool()].mean()
+
+
+def value_distillation_loss(
+    student_values: th.Tensor, teacher_values: th.Tensor, mask: th.Tensor | None = None
+) -> th.Tensor:
+    """Mean of ``0.5 * (teacher - student)^2`` over valid samples; the teacher gets no gradient."""
+    if student_values.shape != teacher_values.shape:
+        raise ValueError(
+            f"student_values shape {tuple(student_values.shape)} != "
+            f"teacher_values shape {tuple(teacher_values.shape)}"
+        )
+    return _masked_mean(0.5 * (teacher_values.detach() - student_values) ** 2, mask)
+
+
+@th.no_grad()
+def vtrace(
+    behaviour_log_probs: th.Tensor,
+    target_log_probs: th.Tensor,
+    rewards: th.Tensor,
+    values: th.Tensor,
+    bootstrap_value: th.Tensor,
+    terminations: th.Tensor,
+    truncations: th.Tensor,
+    gamma: float,
+    truncation_values: th.Tensor | None = None,
+    rho_bar: float = 1.0,
+    c_bar: float = 1.0,
+) -> VTraceReturns:
+    """V-trace value targets and policy-gradient advantages (Espeholt et al. 2018).
+
+    All tensors are time-major ``[T, B]`` except ``bootstrap_value`` ``[B]`` = V(x_T).
+    ``terminations[t]``/``truncations[t]`` mark that the episode ended after step t. The
+    recursion never crosses an episode end: after a termination the next value is 0, after a
+    truncation (time limit) it is ``truncation_values[t]``, the value of the true final
+    observation, which is required whenever any truncation is set (ignored elsewhere). A step
+    that is both terminated and truncated counts as terminated.
+
+    Advantages are ``rho_t * (r_t + gamma * vs_{t+1} - V(x_t))`` with the same episode-end rule.
+    Importance ratios are clipped in log space: ``rho_t = min(rho_bar, pi/mu)``, ``c_t = min(c_bar, pi/mu)``.
+    """
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got gamma={gamma}")
+    if rho_bar <= 0:
+        raise ValueError(f"rho_bar must be > 0, got rho_bar={rho_bar}")
+    if c_bar <= 0:
+        raise ValueError(f"c_bar must be > 0, got c_bar={c_bar}")
+    if values.dim() != 2:
+        raise ValueError(f"values must be time-major [T, B], got shape {tuple(values.shape)}")
+    for name, tensor in (
+        ("behaviour_log_probs", behaviour_log_probs),
+        ("target_log_probs", target_log_probs),
+        ("rewards", rewards),
+        ("terminations", terminations),
+        ("truncations", truncations),
+    ):
+        if tensor.shape != values.shape:
+            raise ValueError(f"{name} shape {tuple(tensor.shape)} != values shape {tuple(values.shape)}")
+    if bootstrap_value.shape != values.shape[1:]:
+        raise ValueError(f"bootstrap_value must have shape [B]={tuple(values.shape[1:])}")
+
+    terminations = terminations.bool()
+    truncations = truncations.bool() & ~terminations
+    next_values = th.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
+    # Value of the state following each step, as used by the one-step target.
+    next_values = th.where(terminations, th.zeros_like(next_values), next_values)
+    if truncations.any():
+        if truncation_values is None:
+            raise ValueError("truncation_values is required when any truncation is True")
+        if truncation_values.shape != values.shape:
+            raise ValueError(f"truncation_values shape {tuple(truncation_values.shape)} != values shape")
+        next_values = th.where(truncations, truncation_values, next_values)
+    not_done = ~(terminations | truncations)
+
+    log_rhos = target_log_probs - behaviour_log_probs
+    rhos = th.exp(th.clamp(log_rhos, max=math.log(rho_bar)))
+    cs = th.exp(th.clamp(log_rhos, max=math.log(c_bar)))
+    deltas = rhos * (rewards + gamma * next_values - values)
+    # Continuation factor of the recursion, zero across episode ends.
+    continuation = gamma * cs * not_done
+
+    vs_minus_values = th.zeros_like(values)
+    acc = th.zeros_like(bootstrap_value)
+    for t in reversed(range(values.shape[0])):
+        acc = deltas[t] + continuation[t] * acc
+        vs_minus_values[t] = acc
+    vs = values + vs_minus_values
+
+    next_vs = th.cat([vs[1:], bootstrap_value.unsqueeze(0)], dim=0)
+    next_vs = th.where(not_done, next_vs, next_values)
+    advantages = rhos * (rewards + gamma * next_vs - values)
+    return VTraceReturns(vs=vs, advantages=advantages)
+
+
+def vmpo_loss(
+    logits: th.Tensor,
+    target_logits: th.Tensor,
+    actions: th.Tensor,
+    advantages: th.Tensor,
+    eta_param: th.Tensor,
+    alpha_param: th.Tensor,
+    eps_eta: float = 0.1,
+    eps_alpha: float = 0.004,
+    top_fraction: float = 0.5,
+    mask: th.Tensor | None = None,
+) -> VMPOLoss:
+    """V-MPO loss (Song et al. 2019) for a categorical policy.
+
+    ``logits``/``target_logits`` are ``[..., A]``; ``actions``, ``advantages`` and ``mask`` have
+    the leading shape and are flattened to ``[N]``. The top ``floor(top_fraction * n)`` (at least
+    one) valid samples by advantage get weights ``psi = softmax(A / eta)`` (eta detached) for the
+    weighted maximum-likelihood policy loss. The temperature loss
+    ``eta * eps_eta + eta * log(mean(exp(A / eta)))`` trains eta only and is evaluated around
+    max(A) so tiny eta and huge advantages stay finite. The KL(pi_target || pi) trust region uses
+    the Lagrangian ``alpha.detach() * KL + alpha * (eps_alpha - KL.detach())``.
+    ``eta = softplus(eta_param) + ETA_EPSILON`` and ``alpha = softplus(alpha_param)`` (scalar
+    parameters give scalar losses); use ``inverse_softplus`` to pick initial parameters.
+    """
+    if eps_eta <= 0:
+        raise ValueError(f"eps_eta must be > 0, got eps_eta={eps_eta}")
+    if eps_alpha <= 0:
+        raise ValueError(f"eps_alpha must be > 0, got eps_alpha={eps_alpha}")
+    if not 0.0 < top_fraction <= 1.0:
+        raise ValueError(f"top_fraction must be in (0, 1], got top_fraction={top_fraction}")
+    if target_logits.shape != logits.shape:
+        raise ValueError(f"target_logits shape {tuple(target_logits.shape)} != logits shape")
+    batch_shape = logits.shape[:-1]
+    for name, tensor in (("actions", actions), ("advantages", advantages)):
+        if tensor.shape != batch_shape:
+            raise ValueError(f"{name} shape {tuple(tensor.shape)} != logits batch shape {tuple(batch_shape)}")
+    if mask is not None and mask.shape != batch_shape:
+        raise ValueError(f"mask shape {tuple(mask.shape)} != logits batch shape {tuple(batch_shape)}")
+
+    n_actions = logits.shape[-1]
+    logits = logits.reshape(-1, n_actions)
+    target_logits = target_logits.reshape(-1, n_actions).detach()
+    actions = actions.reshape(-1).long()
+    advantages = advantages.reshape(-1).detach()
+    valid = th.ones_like(advantages, dtype=th.bool) if mask is None else mask.reshape(-1).bool()
+    n_valid = int(valid.sum())
+    if n_valid == 0:
+        raise ValueError("mask selects no samples")
+
+    eta = F.softplus(eta_param) + ETA_EPSILON
+    alpha = F.softplus(alpha_param)
+
+    # Top-k over valid samples only: invalid ones are pushed below every valid advantage.
+    # The small tolerance keeps e.g. 0.3 * 10 from flooring to 2.
+    n_top = max(1, math.floor(top_fraction * n_valid + 1e-6))
+    ranked = th.where(valid, advantages, th.full_like(advantages, -math.inf))
+    top_idx = th.topk(ranked, n_top, sorted=False).indices
+    top_adv = advantages[top_idx]
+
+    log_probs = F.log_softmax(logits, dim=-1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    psi = th.softmax(top_adv / eta.detach(), dim=0)
+    policy_loss = -(psi * log_probs[top_idx]).sum()
+
+    # eta * log(mean(exp(A / eta))) == max(A) + eta * (logsumexp((A - max(A)) / eta) - log(n)):
+    # the centred form keeps both the value and its gradient into eta well conditioned.
+    max_adv = top_adv.max()
+    eta_loss = (
+        eta * eps_eta + max_adv + eta * (th.logsumexp((top_adv - max_adv) / eta, dim=0) - math.log(n_top))
+    )
+
+    kl = _masked_mean(categorical_kl(target_logits, logits), valid)
+    alpha_loss = alpha.detach() * kl + alpha * (eps_alpha - kl.detach())
+
+    selected = th.zeros_like(valid)
+    selected[top_idx] = True
+    weights = th.zeros_like(advantages)
+    weights[top_idx] = psi.detach()
+    return VMPOLoss(
+        total=policy_loss + eta_loss + alpha_loss,
+        policy_loss=policy_loss,
+        eta_loss=eta_loss,
+        alpha_loss=alpha_loss,
+        kl=kl,
+        eta=eta.detach(),
+        alpha=alpha.detach(),
+        selected=selected,
+        weights=weights,
+    )
