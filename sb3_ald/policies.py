@@ -1,0 +1,393 @@
+"""The paper's models as SB3 policies: the LSTM actor, the GTrXL learner and the Asymmetric actor-critic.
+
+Every policy follows one recurrent contract, so the algorithms never look inside a model:
+
+- ``initial_state(n)``: the state ``forward_sequence`` starts from, for ``n`` sequences;
+- ``forward_sequence(obs [T, B, ...], episode_starts [T, B], state)``: logits, PopArt-normalised
+  values and the final state for a whole trajectory batch in one call (training, learner runner);
+- ``act(obs [B, ...], episode_starts [B] or None, state)``: one acting step, logits only, on the lean
+  path that batch-1 actors run (None: no episode starts); ``predict`` wraps it with SB3's signature.
+
+The acting state (what ``act``/``predict`` carry) is the whole state except for the Asymmetric
+policy, whose GTrXL critic never acts: ``split_state``/``join_state`` separate the part a learner
+carries from the part an actor carries. Recurrent state is never part of ``state_dict()``, so a
+saved policy loads for any number of envs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from sb3_ald.gtrxl import GTrXL, GTrXLMemory
+from sb3_ald.popart import PopArt
+
+LstmState = tuple[th.Tensor, th.Tensor]  # (h, c), each [1, B, hidden]
+
+
+class SequenceOutput(NamedTuple):
+    """What ``forward_sequence`` returns: ``logits`` [T, B, A], normalised ``values`` [T, B]."""
+
+    logits: th.Tensor
+    values: th.Tensor
+    state: Any
+
+
+class AsymmetricState(NamedTuple):
+    """State of :class:`AsymmetricPolicy`: the acting LSTM's and the GTrXL critic's memory."""
+
+    lstm: LstmState
+    critic: GTrXLMemory
+
+
+def sample_actions(logits: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    """Greedy or sampled actions from logits [..., A].
+
+    Sampling uses the Gumbel-max trick (argmax of logits + Gumbel noise), a few tensor ops instead
+    of building a ``Categorical`` on every step; acting and rollouts share it, so a seed gives the
+    same actions on both paths.
+    """
+    if deterministic:
+        return logits.argmax(dim=-1)
+    return (logits - th.empty_like(logits).exponential_().log()).argmax(dim=-1)
+
+
+def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
+    keep = (1.0 - episode_starts).view(1, -1, 1)
+    return state[0] * keep, state[1] * keep
+
+
+class RecurrentSequencePolicy(BasePolicy):
+    """Base of the three policies: features extractor, PopArt value head, SB3's ``predict``.
+
+    :param observation_space: observation space.
+    :param action_space: must be ``Discrete``.
+    :param lr_schedule: learning rate schedule (SB3's convention; the first value sets the optimizer).
+    :param popart_decay: step size of the PopArt statistics of the value head.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        popart_decay: float = 3e-4,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"{type(self).__name__} supports Discrete action spaces, got {action_space}")
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.popart_decay = popart_decay
+        self.features_extractor = self.make_features_extractor()
+        self.features_dim = self.features_extractor.features_dim
+        self._flat_box = type(self.features_extractor) is FlattenExtractor and isinstance(
+            observation_space, spaces.Box
+        )
+        self.n_actions = int(action_space.n)
+        self._build()
+        # the PopArt value layer: its statistics map normalised values back to returns
+        self.value_net: PopArt
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _build(self) -> None:
+        raise NotImplementedError
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            lr_schedule=self._dummy_schedule,  # the algorithm owns the schedule; this one only pickles
+            popart_decay=self.popart_decay,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        return data
+
+    def _features(self, obs: th.Tensor, leading: tuple[int, ...]) -> th.Tensor:
+        """Features of observations with any leading dims, e.g. [T, B, ...] -> [T, B, F]."""
+        if self._flat_box:  # what FlattenExtractor does to a Box, without its per-call overhead
+            return obs.reshape(*leading, -1).float()
+        flat = obs.reshape(-1, *self.observation_space.shape)
+        return self.extract_features(flat, self.features_extractor).view(*leading, -1)
+
+    # The recurrent contract, implemented by each policy.
+    def initial_state(self, n_seq: int) -> Any:
+        raise NotImplementedError
+
+    def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: Any) -> SequenceOutput:
+        raise NotImplementedError
+
+    def act(self, obs: th.Tensor, episode_starts: th.Tensor | None, state: Any) -> tuple[th.Tensor, Any]:
+        raise NotImplementedError
+
+    def split_state(self, state: Any) -> tuple[Any, Any]:
+        """(acting part, learner-only part) of a full state; the latter is None but for Asymmetric."""
+        return state, None
+
+    def join_state(self, acting_state: Any, learner_state: Any) -> Any:
+        return acting_state
+
+    def initial_acting_state(self, n_seq: int) -> Any:
+        return self.split_state(self.initial_state(n_seq))[0]
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        """Actions for observations [B, ...] from a fresh state (SB3's stateless entry point)."""
+        n = observation.shape[0]
+        logits, _ = self.act(observation, th.ones(n, device=observation.device), self.initial_acting_state(n))
+        return sample_actions(logits, deterministic)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3's recurrent ``predict``: actions and the next acting state, for one or a batch of observations.
+
+        ``state=None`` starts every sequence afresh; ``episode_start[i]`` resets sequence ``i`` first.
+        The modules hold no dropout or batch norm, so the training mode is not toggled (it would walk
+        every module on every step of a batch-1 actor).
+        """
+        obs = np.asarray(observation)
+        single = obs.shape == self.observation_space.shape
+        if single:
+            obs = obs[None]
+        elif obs.shape[1:] != self.observation_space.shape:
+            raise ValueError(
+                f"observation must have shape {self.observation_space.shape} or (n_envs, "
+                f"*{self.observation_space.shape}), got {obs.shape}"
+            )
+        n, device = obs.shape[0], self.action_net.weight.device  # BaseModel.device walks the parameters
+        with th.no_grad():
+            if state is None:
+                state = self.initial_acting_state(n)
+            starts = None
+            if episode_start is not None and np.any(episode_start):
+                starts = th.as_tensor(np.asarray(episode_start, dtype=np.float32).reshape(n)).to(device)
+            logits, state = self.act(th.as_tensor(obs).to(device), starts, state)
+            actions = sample_actions(logits, deterministic).cpu().numpy()
+        return (actions[0] if single else actions), state
+
+    def predict_values(self, obs: th.Tensor, episode_starts: th.Tensor, state: Any) -> th.Tensor:
+        """Unnormalised values [T, B] of a sequence batch, through the PopArt statistics."""
+        return self.value_net.unnormalise(self.forward_sequence(obs, episode_starts, state).values)
+
+
+class LstmPolicy(RecurrentSequencePolicy):
+    """The actor: one LSTM layer with policy logits and a value head on the same LSTM output.
+
+    The value head is not detached from the LSTM (unlike sb3-contrib's ``shared_lstm``), so value
+    distillation shapes the actor's representation too.
+
+    :param lstm_hidden_size: LSTM width (the paper: 32 for I-Maze, 128 for Meta-Fetch).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        lstm_hidden_size: int = 32,
+        **kwargs: Any,
+    ) -> None:
+        if lstm_hidden_size < 1:
+            raise ValueError(f"lstm_hidden_size must be >= 1, got {lstm_hidden_size}")
+        self.lstm_hidden_size = lstm_hidden_size
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _build(self) -> None:
+        self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
+        self.action_net = nn.Linear(self.lstm_hidden_size, self.n_actions)
+        self.value_net = PopArt(self.lstm_hidden_size, decay=self.popart_decay)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "lstm_hidden_size": self.lstm_hidden_size}
+
+    def initial_state(self, n_seq: int) -> LstmState:
+        zeros = th.zeros(1, n_seq, self.lstm_hidden_size, device=self.device)
+        return zeros, zeros.clone()
+
+    def _lstm_step(self, features: th.Tensor, state: LstmState) -> LstmState:
+        lstm = self.lstm
+        h, c = th.lstm_cell(
+            features,
+            (state[0][0], state[1][0]),
+            lstm.weight_ih_l0,
+            lstm.weight_hh_l0,
+            lstm.bias_ih_l0,
+            lstm.bias_hh_l0,
+        )
+        return h[None], c[None]
+
+    def lstm_sequence(
+        self, features: th.Tensor, episode_starts: th.Tensor, state: LstmState
+    ) -> tuple[th.Tensor, LstmState]:
+        """LSTM over [T, B, F] features, resetting the state where an episode starts."""
+        state = _mask_lstm_state(state, episode_starts[0])
+        if not episode_starts[1:].any():
+            return self.lstm(features, state)
+        outputs = []
+        for t in range(features.shape[0]):
+            state = self._lstm_step(features[t], _mask_lstm_state(state, episode_starts[t]))
+            outputs.append(state[0][0])
+        return th.stack(outputs), state
+
+    def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
+        hidden, state = self.lstm_sequence(self._features(obs, obs.shape[:2]), episode_starts.float(), state)
+        return SequenceOutput(self.action_net(hidden), self.value_net(hidden), state)
+
+    def act(
+        self, obs: th.Tensor, episode_starts: th.Tensor | None, state: LstmState
+    ) -> tuple[th.Tensor, LstmState]:
+        if episode_starts is not None:
+            state = _mask_lstm_state(state, episode_starts)
+        state = self._lstm_step(self._features(obs, obs.shape[:1]), state)
+        # F.linear rather than the module call: the call's hooks machinery costs as much as the product
+        return F.linear(state[0][0], self.action_net.weight, self.action_net.bias), state
+
+
+class GTrXLPolicy(RecurrentSequencePolicy):
+    """The learner (and the transformer baseline): observation encoder -> GTrXL -> logits and PopArt value.
+
+    The encoder is the features extractor followed by the GTrXL's input projection.
+
+    :param d_model: GTrXL width (the paper: 256).
+    :param n_layers: GTrXL layers (the paper: 2 for I-Maze 9, 4 for I-Maze 15 and Meta-Fetch).
+    :param n_heads: attention heads (the paper: 8).
+    :param head_dim: width of each head (the paper: 32).
+    :param mem_len: memory per layer (the paper: 64).
+    :param gate_bias: update-gate bias (the paper: 2).
+    :param mlp_dim: hidden width of each layer's MLP (default ``d_model``).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        d_model: int = 256,
+        n_layers: int = 2,
+        n_heads: int = 8,
+        head_dim: int = 32,
+        mem_len: int = 64,
+        gate_bias: float = 2.0,
+        mlp_dim: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.gtrxl_kwargs = dict(
+            d_model=d_model,
+            n_layers=n_layers,
+            n_heads=n_heads,
+            head_dim=head_dim,
+            mem_len=mem_len,
+            gate_bias=gate_bias,
+            mlp_dim=mlp_dim,
+        )
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _build(self) -> None:
+        self.gtrxl = GTrXL(self.features_dim, **self.gtrxl_kwargs)
+        self.action_net = nn.Linear(self.gtrxl.d_model, self.n_actions)
+        self.value_net = PopArt(self.gtrxl.d_model, decay=self.popart_decay)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), **self.gtrxl_kwargs}
+
+    def initial_state(self, n_seq: int) -> GTrXLMemory:
+        return self.gtrxl.initial_memory(n_seq, self.device)
+
+    def forward_sequence(
+        self, obs: th.Tensor, episode_starts: th.Tensor, state: GTrXLMemory
+    ) -> SequenceOutput:
+        hidden, state = self.gtrxl(self._features(obs, obs.shape[:2]), state, episode_starts)
+        return SequenceOutput(self.action_net(hidden), self.value_net(hidden), state)
+
+    def act(
+        self, obs: th.Tensor, episode_starts: th.Tensor | None, state: GTrXLMemory
+    ) -> tuple[th.Tensor, GTrXLMemory]:
+        if episode_starts is None:
+            episode_starts = th.zeros(obs.shape[0], device=obs.device)
+        hidden, state = self.gtrxl(self._features(obs, (1, obs.shape[0])), state, episode_starts[None])
+        return self.action_net(hidden[0]), state
+
+
+class AsymmetricPolicy(LstmPolicy):
+    """The Asymm. AC baseline: the LSTM actor's policy with a GTrXL value function.
+
+    Acting runs the LSTM only (the critic's cost stays on the learner, as in the paper); the
+    critic's memory is the learner-only part of the state.
+
+    :param lstm_hidden_size: LSTM width of the actor.
+    :param critic_kwargs: GTrXL arguments of the critic (``d_model``, ``n_layers``, ...; defaults as
+        for :class:`GTrXLPolicy`).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        lstm_hidden_size: int = 32,
+        critic_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.critic_kwargs = dict(critic_kwargs or {})
+        super().__init__(
+            observation_space, action_space, lr_schedule, lstm_hidden_size=lstm_hidden_size, **kwargs
+        )
+
+    def _build(self) -> None:
+        self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
+        self.action_net = nn.Linear(self.lstm_hidden_size, self.n_actions)
+        self.critic = GTrXL(self.features_dim, **self.critic_kwargs)
+        self.value_net = PopArt(self.critic.d_model, decay=self.popart_decay)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "critic_kwargs": self.critic_kwargs}
+
+    def initial_state(self, n_seq: int) -> AsymmetricState:
+        return AsymmetricState(super().initial_state(n_seq), self.critic.initial_memory(n_seq, self.device))
+
+    def split_state(self, state: AsymmetricState) -> tuple[LstmState, GTrXLMemory]:
+        return state.lstm, state.critic
+
+    def join_state(self, acting_state: LstmState, learner_state: GTrXLMemory) -> AsymmetricState:
+        return AsymmetricState(acting_state, learner_state)
+
+    def forward_sequence(
+        self, obs: th.Tensor, episode_starts: th.Tensor, state: AsymmetricState
+    ) -> SequenceOutput:
+        features = self._features(obs, obs.shape[:2])
+        hidden, lstm_state = self.lstm_sequence(features, episode_starts.float(), state.lstm)
+        critic_hidden, critic_state = self.critic(features, state.critic, episode_starts)
+        values = self.value_net(critic_hidden)
+        return SequenceOutput(self.action_net(hidden), values, AsymmetricState(lstm_state, critic_state))
+
+
+POLICY_ALIASES: dict[str, type[BasePolicy]] = {
+    "LstmPolicy": LstmPolicy,
+    "GTrXLPolicy": GTrXLPolicy,
+    "AsymmetricPolicy": AsymmetricPolicy,
+}

@@ -1,0 +1,45 @@
+"""The benchmark commands run and report what they claim to measure (tiny budgets here)."""
+
+import json
+
+import gymnasium as gym
+
+import sb3_ald  # noqa: F401
+from envs.bench import main as env_bench_main
+from sb3_ald.bench import actor_sps, main
+from sb3_ald.policies import LstmPolicy
+
+
+def test_actor_sps_counts_env_steps():
+    env = gym.make("IMaze-9-v0")
+    policy = LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-4)
+    calls = []
+
+    def predict(obs, state, start):
+        calls.append(start[0])
+        return policy.predict(obs, state, start)
+
+    sps = actor_sps(predict, env, seconds=0.2, warmup=5)
+    assert sps > 0 and len(calls) > 5
+    assert calls[0]  # the first step starts an episode
+
+
+def test_actor_bench_writes_its_table(tmp_path, capsys):
+    out = tmp_path / "actor.json"
+    main(["actor", "--seconds", "0.05", "--rounds", "1", "--out", str(out)])
+    report = json.loads(out.read_text())
+    assert set(report["median_sps"]) == {
+        "LstmPolicy (32)",
+        "GTrXLPolicy (2 layers)",
+        "GTrXLPolicy (4 layers)",
+        "sb3-contrib RecurrentPPO MlpLstmPolicy (32)",
+    }
+    assert all(v > 0 for v in report["median_sps"].values())
+    assert report["machine"] and report["date"]
+    assert "LstmPolicy / RecurrentPPO" in capsys.readouterr().out
+
+
+def test_env_bench_writes_its_table(tmp_path):
+    out = tmp_path / "envs.json"
+    env_bench_main(["--envs", "IMaze-9-v0", "--steps", "1000", "--repeats", "1", "--out", str(out)])
+    assert json.loads(out.read_text())["envs"]["IMaze-9-v0"]["median_sps"] > 0
