@@ -48,6 +48,31 @@ class AsymmetricState(NamedTuple):
     critic: GTrXLMemory
 
 
+def cat_states(states: list[Any]) -> Any:
+    """Concatenate recurrent states along their batch axis (LSTM, GTrXL memory, or both)."""
+    first = states[0]
+    if first is None:
+        return None
+    if isinstance(first, AsymmetricState):
+        return AsymmetricState(cat_states([s.lstm for s in states]), cat_states([s.critic for s in states]))
+    if isinstance(first, GTrXLMemory):
+        return GTrXLMemory(
+            th.cat([s.states for s in states], dim=2), th.cat([s.valid for s in states], dim=1)
+        )
+    return tuple(th.cat([s[i] for s in states], dim=1) for i in range(len(first)))
+
+
+def index_state(state: Any, index: th.Tensor | slice) -> Any:
+    """The batch columns `index` of a recurrent state."""
+    if state is None:
+        return None
+    if isinstance(state, AsymmetricState):
+        return AsymmetricState(index_state(state.lstm, index), index_state(state.critic, index))
+    if isinstance(state, GTrXLMemory):
+        return state.select(index)
+    return tuple(x[:, index] for x in state)
+
+
 def sample_actions(logits: th.Tensor, deterministic: bool = False) -> th.Tensor:
     """Greedy or sampled actions from logits [..., A].
 
@@ -189,6 +214,17 @@ class RecurrentSequencePolicy(BasePolicy):
             logits, state = self.act(th.as_tensor(obs).to(device), starts, state)
             actions = sample_actions(logits, deterministic).cpu().numpy()
         return (actions[0] if single else actions), state
+
+    def terminal_values(self, obs: th.Tensor, acting_state: Any) -> th.Tensor:
+        """Unnormalised values [K] of observations that continue the episodes in `acting_state`.
+
+        Used to bootstrap at a time limit. A learner-only state (the Asymmetric critic's memory) is
+        not known to the actor, so it starts empty here.
+        """
+        n = obs.shape[0]
+        state = self.join_state(acting_state, self.split_state(self.initial_state(n))[1])
+        values = self.forward_sequence(obs[None], th.zeros(1, n, device=obs.device), state).values[0]
+        return self.value_net.unnormalise(values)
 
     def predict_values(self, obs: th.Tensor, episode_starts: th.Tensor, state: Any) -> th.Tensor:
         """Unnormalised values [T, B] of a sequence batch, through the PopArt statistics."""

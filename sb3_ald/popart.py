@@ -17,9 +17,12 @@ class PopArt(nn.Module):
     ``normalised_value_loss`` after calling ``update`` with the batch's targets, and divide
     advantages by ``std`` so the policy loss is scale-invariant too.
 
-    The statistics are plain exponential moving averages starting from mean 0 and second moment 1
-    (sigma 1), without debiasing. They are persistent buffers, so they are saved with the
-    ``state_dict`` and follow ``.to()``/``share_memory()``.
+    The statistics start at mean 0 and second moment 1 (sigma 1) and the n-th update moves them with
+    step size ``max(decay, 1 / n)``: a plain average of the batches seen until ``n = 1 / decay``, an
+    exponential moving average after. Without that warm-up sigma would stay near its initial 1 for
+    thousands of updates, and advantages of a sparse-reward task (std ~0.01) would reach V-MPO's
+    temperature unnormalised, which stalls learning. They are persistent buffers, so they are saved
+    with the ``state_dict`` and follow ``.to()``/``share_memory()``.
 
     :param in_features: size of the features fed to the value layer
     :param decay: step size of the moving averages, in (0, 1)
@@ -29,6 +32,7 @@ class PopArt(nn.Module):
 
     mu: th.Tensor
     nu: th.Tensor
+    count: th.Tensor
 
     def __init__(
         self,
@@ -56,6 +60,7 @@ class PopArt(nn.Module):
         self.eps = eps
         self.register_buffer("mu", th.zeros(()))
         self.register_buffer("nu", th.ones(()))
+        self.register_buffer("count", th.zeros((), dtype=th.long))
 
     @property
     def mean(self) -> th.Tensor:
@@ -101,8 +106,10 @@ class PopArt(nn.Module):
             raise ValueError("targets must not be empty")
         targets = targets.detach().to(self.mu).flatten()
         old_mu, old_sigma = self.mu.clone(), self.std
-        new_mu = (1.0 - self.decay) * self.mu + self.decay * targets.mean()
-        new_nu = (1.0 - self.decay) * self.nu + self.decay * (targets**2).mean()
+        self.count += 1
+        step = max(self.decay, 1.0 / self.count.item())
+        new_mu = (1.0 - step) * self.mu + step * targets.mean()
+        new_nu = (1.0 - step) * self.nu + step * (targets**2).mean()
         new_sigma = self._sigma(new_mu, new_nu)
 
         # sigma' (W' x + b') + mu' == sigma (W x + b) + mu

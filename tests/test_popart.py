@@ -16,20 +16,28 @@ def test_initial_statistics_and_state_dict():
     popart = make_popart()
     assert popart.mean.item() == 0.0 and popart.std.item() == 1.0
     state = popart.state_dict()
-    assert {"mu", "nu", "linear.weight", "linear.bias"} <= set(state)
+    assert {"mu", "nu", "count", "linear.weight", "linear.bias"} <= set(state)
 
 
 def test_update_hand_computed():
-    popart = make_popart()
+    popart = make_popart(decay=0.1)
     popart.update(th.tensor([1.0, 3.0]))
-    # mu = 0.5 * 0 + 0.5 * mean(1, 3) = 1;  nu = 0.5 * 1 + 0.5 * mean(1, 9) = 3;  sigma = sqrt(3 - 1)
-    assert math.isclose(popart.mean.item(), 1.0, rel_tol=1e-6)
-    assert math.isclose(popart.nu.item(), 3.0, rel_tol=1e-6)
-    assert math.isclose(popart.std.item(), math.sqrt(2.0), rel_tol=1e-6)
-    popart.update(th.tensor([2.0]))
-    # mu = 0.5 * 1 + 0.5 * 2 = 1.5;  nu = 0.5 * 3 + 0.5 * 4 = 3.5;  sigma = sqrt(3.5 - 2.25) = sqrt(1.25)
-    assert math.isclose(popart.mean.item(), 1.5, rel_tol=1e-6)
-    assert math.isclose(popart.std.item(), math.sqrt(1.25), rel_tol=1e-6)
+    # first update, step max(0.1, 1/1) = 1: mu = mean(1, 3) = 2;  nu = mean(1, 9) = 5;  sigma = 1
+    assert math.isclose(popart.mean.item(), 2.0, rel_tol=1e-6)
+    assert math.isclose(popart.nu.item(), 5.0, rel_tol=1e-6)
+    assert math.isclose(popart.std.item(), 1.0, rel_tol=1e-6)
+    popart.update(th.tensor([4.0]))
+    # step max(0.1, 1/2) = 0.5: mu = 0.5 * 2 + 0.5 * 4 = 3;  nu = 0.5 * 5 + 0.5 * 16 = 10.5;
+    # sigma = sqrt(10.5 - 9)
+    assert math.isclose(popart.mean.item(), 3.0, rel_tol=1e-6)
+    assert math.isclose(popart.std.item(), math.sqrt(1.5), rel_tol=1e-6)
+    for _ in range(8):  # updates 3..10: steps 1/3 .. 1/10, a running average of the batch means
+        popart.update(th.tensor([4.0]))
+    assert math.isclose(popart.mean.item(), (2 + 9 * 4) / 10, rel_tol=1e-5)
+    popart.update(th.tensor([0.0]))
+    # update 11: 1/11 < decay, so the step is decay: mu = 0.9 * 3.8 + 0.1 * 0 = 3.42
+    assert math.isclose(popart.mean.item(), 3.42, rel_tol=1e-5)
+    assert popart.count.item() == 11
 
 
 def test_update_rescales_layer_and_preserves_outputs():
@@ -37,10 +45,12 @@ def test_update_rescales_layer_and_preserves_outputs():
     x = th.randn(5, 3)
     weight, bias = popart.linear.weight.detach().clone(), popart.linear.bias.detach().clone()
     before = popart.unnormalise(popart(x)).detach()
-    popart.update(th.tensor([1.0, 3.0]))
-    # W' = sigma / sigma' W = W / sqrt(2);  b' = (sigma b + mu - mu') / sigma' = (b - 1) / sqrt(2)
-    assert th.allclose(popart.linear.weight, weight / math.sqrt(2.0))
-    assert th.allclose(popart.linear.bias, (bias - 1.0) / math.sqrt(2.0))
+    popart.update(th.tensor([0.0, 4.0]))
+    # mu' = 2, nu' = 8, sigma' = 2:  W' = sigma / sigma' W = W / 2;
+    # b' = (sigma b + mu - mu') / sigma' = (b - 2) / 2
+    assert math.isclose(popart.std.item(), 2.0, rel_tol=1e-6)
+    assert th.allclose(popart.linear.weight, weight / 2.0)
+    assert th.allclose(popart.linear.bias, (bias - 2.0) / 2.0)
     after = popart.unnormalise(popart(x)).detach()
     assert th.allclose(before, after, atol=1e-5)
     for _ in range(20):
@@ -73,7 +83,8 @@ def test_forward_shape_and_gradients():
 
 def test_normalise_unnormalise_and_value_loss():
     popart = make_popart()
-    popart.update(th.tensor([1.0, 3.0]))  # mu = 1, sigma = sqrt(2)
+    popart.mu.fill_(1.0)
+    popart.nu.fill_(3.0)  # mu = 1, sigma = sqrt(3 - 1)
     # normalise(3) = (3 - 1) / sqrt(2) = sqrt(2);  unnormalise(sqrt(2)) = 3
     assert math.isclose(popart.normalise(th.tensor(3.0)).item(), math.sqrt(2.0), rel_tol=1e-6)
     assert math.isclose(popart.unnormalise(th.tensor(math.sqrt(2.0))).item(), 3.0, rel_tol=1e-6)
@@ -91,7 +102,7 @@ def test_variance_floor():
     popart = make_popart(eps=0.25)
     for _ in range(40):
         popart.update(th.zeros(4))
-    # nu = 0.5^40 ~ 0 and mu = 0, so the variance is floored at eps: sigma = sqrt(0.25)
+    # mu = nu = 0 after the first update, so the variance is floored at eps: sigma = sqrt(0.25)
     assert math.isclose(popart.std.item(), 0.5, rel_tol=1e-6)
 
 

@@ -1,0 +1,547 @@
+"""VMPO: V-MPO with V-trace and PopArt, one model that acts and learns (the paper's baselines).
+
+``VMPO("LstmPolicy", env)`` is the LSTM baseline, ``"GTrXLPolicy"`` the GTrXL one and
+``"AsymmetricPolicy"`` the Asymm. AC one. The acting copy of the model steps the envs for
+``n_steps`` and hands the trajectory batch to the learner, by default a thread fed through a
+bounded queue so acting and learning overlap. The acting copy is V-MPO's target network: it is
+refreshed from the online model every ``target_update_interval`` updates, by swapping in a whole
+state dict between two rollouts. ALD subclasses this class and reuses its loop.
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+import time
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
+from torch import nn
+
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.learner import Learner
+from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
+from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, cat_states, index_state, sample_actions
+from sb3_ald.stats import MetricMeans, Throughput
+
+SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
+_ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
+
+
+class VMPODuals(nn.Module):
+    """V-MPO's Lagrange multipliers, softplus-parameterised: temperature eta and KL multiplier alpha."""
+
+    def __init__(self, initial_eta: float, initial_alpha: float) -> None:
+        super().__init__()
+        self.eta = nn.Parameter(th.tensor(inverse_softplus(initial_eta)))
+        self.alpha = nn.Parameter(th.tensor(inverse_softplus(initial_alpha)))
+
+
+def _positive(name: str, value: float, allow_zero: bool = False) -> None:
+    if not (value >= 0 if allow_zero else value > 0):
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+
+
+class VMPO(OnPolicyAlgorithm):
+    """V-MPO (Song et al., 2019) with V-trace (Espeholt et al., 2018) and PopArt (Hessel et al., 2019).
+
+    :param policy: "LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy" or a policy class.
+    :param env: an env id (then ``n_envs`` envs in a ``vec_env_cls``, SubprocVecEnv by default), a gym
+        env or a VecEnv. Actions must be Discrete.
+    :param learning_rate: Adam's learning rate for the model and the duals, or a schedule.
+    :param n_steps: T_U, steps per env per trajectory.
+    :param batch_size: trajectories per learner update.
+    :param gamma: discount factor.
+    :param n_envs: envs to build when ``env`` is an id (the paper's N_A).
+    :param vec_env_cls: VecEnv class for an env id.
+    :param target_update_interval: K_L, learner updates between refreshes of the target (acting) copy.
+    :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1);
+        without it they are plain n-step returns.
+    :param initial_eta: initial temperature.
+    :param initial_alpha: initial KL multiplier (the paper sweeps 0.1, 0.5, 1, 5).
+    :param eps_eta: temperature constraint.
+    :param eps_alpha: KL constraint.
+    :param top_fraction: fraction of the batch's advantages V-MPO keeps (the top half).
+    :param vf_coef: weight of the (PopArt-normalised) value loss.
+    :param max_grad_norm: gradient clipping; None disables it, as in the paper.
+    :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
+        False runs each update inline, deterministically for a fixed seed.
+    :param queue_size: rollouts the learner queue holds before the actors wait.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
+    policy: RecurrentSequencePolicy
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentSequencePolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-4,
+        n_steps: int = 20,
+        batch_size: int = 64,
+        gamma: float = 0.99,
+        n_envs: int = 30,
+        vec_env_cls: type[VecEnv] | None = None,
+        target_update_interval: int = 10,
+        use_vtrace: bool = True,
+        initial_eta: float = 1.0,
+        initial_alpha: float = 1.0,
+        eps_eta: float = 0.1,
+        eps_alpha: float = 0.004,
+        top_fraction: float = 0.5,
+        vf_coef: float = 0.5,
+        max_grad_norm: float | None = None,
+        async_learner: bool = True,
+        queue_size: int = 4,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(
+                f"policy must be one of {sorted(self.policy_aliases)} or a policy class, got {policy!r}"
+            )
+        for name, value in (
+            ("n_steps", n_steps),
+            ("batch_size", batch_size),
+            ("n_envs", n_envs),
+            ("target_update_interval", target_update_interval),
+            ("queue_size", queue_size),
+        ):
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        for name, value in (("initial_eta", initial_eta), ("initial_alpha", initial_alpha)):
+            _positive(name, value)
+        for name, value in (("eps_eta", eps_eta), ("eps_alpha", eps_alpha)):
+            _positive(name, value)
+        _positive("vf_coef", vf_coef, allow_zero=True)
+        if not 0.0 < top_fraction <= 1.0:
+            raise ValueError(f"top_fraction must be in (0, 1], got {top_fraction!r}")
+        if max_grad_norm is not None:
+            _positive("max_grad_norm", max_grad_norm)
+        if env is not None:
+            _check_action_space(
+                gym.make(env).action_space if isinstance(env, str) else env.action_space, self
+            )
+        if isinstance(env, str):
+            # The spec, not the id: subprocesses need not have imported whatever registered the id.
+            spec = gym.spec(env)
+            env = make_vec_env(
+                lambda: gym.make(spec), n_envs=n_envs, seed=seed, vec_env_cls=vec_env_cls or SubprocVecEnv
+            )
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            gamma=gamma,
+            gae_lambda=1.0,
+            ent_coef=0.0,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm or 0.0,
+            use_sde=False,
+            sde_sample_freq=-1,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+            supported_action_spaces=(spaces.Discrete,),
+        )
+        self.batch_size = batch_size
+        self.target_update_interval = target_update_interval
+        self.use_vtrace = use_vtrace
+        self.initial_eta = initial_eta
+        self.initial_alpha = initial_alpha
+        self.eps_eta = eps_eta
+        self.eps_alpha = eps_alpha
+        self.top_fraction = top_fraction
+        self.max_grad_norm = max_grad_norm
+        self.async_learner = async_learner
+        self.queue_size = queue_size
+        self._n_updates = 0  # saved with the model, so a loaded model keeps counting
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup, save, load
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        ).to(self.device)
+        self.duals = VMPODuals(self.initial_eta, self.initial_alpha).to(self.device)
+        self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self.lr_schedule(1))
+        self._setup_learner_loop()
+
+    def _setup_learner_loop(self) -> None:
+        """The parts that are rebuilt rather than saved: model copies, learner, counters."""
+        # The acting copy belongs to the acting thread, the target copy to the learner thread; both
+        # are V-MPO's target network, refreshed together from the online model.
+        self.acting_policy = self._frozen_copy(self.policy)
+        self.target_policy = self._frozen_copy(self.policy)
+        self._learner = Learner(self._prepare, self._learner_update, self.batch_size, self.queue_size)
+        self._train_stats = MetricMeans()
+        self._acting_time = Throughput()
+        self._params_lock = threading.RLock()  # held while parameters change, and while saving them
+        self._published: tuple[int, dict[str, th.Tensor]] | None = None  # (version, state dict)
+        self._acting_version = 0
+        self._acting_state: Any = None
+        self._runner_states: list[Any] = []
+
+    @staticmethod
+    def _frozen_copy(policy: RecurrentSequencePolicy) -> RecurrentSequencePolicy:
+        clone = copy.deepcopy(policy)
+        clone.optimizer = None  # type: ignore[assignment]
+        return clone.requires_grad_(False)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "duals",
+            "dual_optimizer",
+            "acting_policy",
+            "target_policy",
+            "_learner",
+            "_train_stats",
+            "_acting_time",
+            "_params_lock",
+            "_published",
+            "_acting_state",
+            "_runner_states",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer", "duals", "dual_optimizer"], []
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        with self._params_lock:
+            super().set_parameters(load_path_or_dict, exact_match, device)
+        self._publish_target()
+        self._refresh_acting_policy()
+
+    def get_parameters(self) -> dict[str, dict]:
+        with self._params_lock:
+            return copy.deepcopy(super().get_parameters())
+
+    def save(self, *args: Any, **kwargs: Any) -> None:
+        """SB3's save, holding the parameter lock so a running learner thread cannot half-update them."""
+        with self._params_lock:
+            super().save(*args, **kwargs)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        _check_action_space(env.action_space, self)
+        super().set_env(env, force_reset)
+        self._acting_state = None
+
+    # ------------------------------------------------------------------ the loop
+    def learn(
+        self: SelfVMPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 10,
+        tb_log_name: str = "VMPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfVMPO:
+        """Act and learn for ``total_timesteps`` env steps; ``log_interval`` counts rollouts."""
+        iteration = 0
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None
+        self._start_workers()
+        try:
+            while self.num_timesteps < total_timesteps:
+                rollout = self.collect_rollouts(self.env, callback, self.n_steps)
+                if rollout is None:
+                    break
+                self._submit(rollout)
+                iteration += 1
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if log_interval is not None and iteration % log_interval == 0:
+                    self.dump_logs(iteration)
+        finally:
+            self._stop_workers()
+        self._learner.check()
+        callback.on_training_end()
+        return self
+
+    def _setup_learn(
+        self, total_timesteps: int, callback: MaybeCallback, *args: Any
+    ) -> tuple[int, BaseCallback]:
+        result = super()._setup_learn(total_timesteps, callback, *args)
+        n_envs = self.env.num_envs
+        if self._acting_state is None or len(self._runner_states) != n_envs:
+            self._acting_state = self.acting_policy.initial_acting_state(n_envs)
+            learner_state = self.target_policy.split_state(self.target_policy.initial_state(n_envs))[1]
+            self._runner_states = [index_state(learner_state, slice(i, i + 1)) for i in range(n_envs)]
+        return result
+
+    def _start_workers(self) -> None:
+        if self.async_learner:
+            self._learner.start()
+
+    def _stop_workers(self) -> None:
+        self._learner.stop()
+
+    def _submit(self, rollout: TrajectoryBatch) -> None:
+        if self.async_learner:
+            self._learner.put(rollout)
+        else:
+            self._learner.feed(rollout)
+
+    def close(self) -> None:
+        """Stop the learner thread and close the envs (and their subprocesses)."""
+        self._learner.stop()
+        if self.env is not None:
+            _close_env(self.env)
+
+    # ------------------------------------------------------------------ acting
+    def _refresh_acting_policy(self) -> None:
+        """Swap in the newest published target network, between rollouts (never a half-written copy)."""
+        published = self._published
+        if published is not None and published[0] != self._acting_version:
+            self.acting_policy.load_state_dict(published[1])
+            self._acting_version = published[0]
+
+    def collect_rollouts(  # type: ignore[override]
+        self, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
+    ) -> TrajectoryBatch | None:
+        """Step the envs with the acting copy for ``n_rollout_steps``; None if a callback stopped training."""
+        self._refresh_acting_policy()
+        policy, device, n_envs = self.acting_policy, self.device, env.num_envs
+        obs_shape = self.observation_space.shape
+        observations = th.zeros((n_rollout_steps + 1, n_envs, *obs_shape), device=device)
+        episode_starts = th.zeros((n_rollout_steps + 1, n_envs), device=device)
+        logits = th.zeros((n_rollout_steps, n_envs, self.action_space.n), device=device)
+        actions = th.zeros((n_rollout_steps, n_envs), dtype=th.long, device=device)
+        reward_buf, truncation_values = th.zeros((2, n_rollout_steps, n_envs))
+        done_buf, truncation_buf = np.zeros((2, n_rollout_steps, n_envs), dtype=bool)
+        state = initial_state = self._acting_state
+        callback.on_rollout_start()
+        acting_s = 0.0
+        for t in range(n_rollout_steps):
+            began = time.perf_counter()
+            observations[t] = th.as_tensor(self._last_obs)
+            episode_starts[t] = th.as_tensor(self._last_episode_starts)
+            with th.no_grad():
+                logits[t], state = policy.act(observations[t], episode_starts[t], state)
+                actions[t] = sample_actions(logits[t])
+            try:
+                new_obs, rewards, dones, infos = env.step(actions[t].cpu().numpy())
+            except _ENV_DIED as error:
+                _close_env(env)
+                raise RuntimeError(f"an environment subprocess died: {error!r}") from error
+            self.num_timesteps += n_envs
+            acting_s += time.perf_counter() - began
+            reward_buf[t] = th.as_tensor(rewards)
+            done_buf[t] = dones
+            truncation_buf[t] = [
+                done and info.get("TimeLimit.truncated", False)
+                for done, info in zip(dones, infos, strict=True)
+            ]
+            if truncation_buf[t].any():
+                truncation_values[t] = self._truncation_values(infos, truncation_buf[t], state, n_envs)
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return None
+            self._update_info_buffer(infos, dones)
+            self._last_obs, self._last_episode_starts = new_obs, dones
+        observations[-1] = th.as_tensor(self._last_obs)
+        episode_starts[-1] = th.as_tensor(self._last_episode_starts)
+        self._acting_state = state
+        self._acting_time.add(acting_s, n_rollout_steps * n_envs)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return TrajectoryBatch(
+            observations=observations,
+            episode_starts=episode_starts,
+            actions=actions,
+            rewards=reward_buf.to(device),
+            terminations=th.as_tensor(done_buf & ~truncation_buf, device=device),
+            truncations=th.as_tensor(truncation_buf, device=device),
+            truncation_values=truncation_values.to(device),
+            behaviour_logits=logits,
+            initial_state=initial_state,
+            env_ids=th.arange(n_envs),
+        )
+
+    def _truncation_values(
+        self, infos: list[dict], truncated: np.ndarray, state: Any, n_envs: int
+    ) -> th.Tensor:
+        """The acting copy's value of the final observation of each episode a time limit cut."""
+        idx = np.flatnonzero(truncated)
+        final_obs = th.as_tensor(
+            np.stack([infos[i]["terminal_observation"] for i in idx]), device=self.device
+        )
+        values = th.zeros(n_envs)
+        with th.no_grad():
+            values[idx] = self.acting_policy.terminal_values(
+                final_obs, index_state(state, th.as_tensor(idx))
+            ).cpu()
+        return values
+
+    # ------------------------------------------------------------------ learning (learner thread)
+    def _prepare(self, rollout: TrajectoryBatch) -> TrajectoryBatch:
+        """The learner runner: carry the learner-only state (Asymm. AC's critic memory) per env."""
+        if self._runner_states[0] is None:
+            return rollout
+        ids = rollout.env_ids.tolist()
+        rollout.learner_state = cat_states([self._runner_states[i] for i in ids])
+        steps = rollout.n_steps
+        with th.no_grad():
+            out = self.target_policy.forward_sequence(
+                rollout.observations[:steps],
+                rollout.episode_starts[:steps],
+                self.target_policy.join_state(rollout.initial_state, rollout.learner_state),
+            )
+        final = self.target_policy.split_state(out.state)[1]
+        for column, env_id in enumerate(ids):
+            self._runner_states[env_id] = index_state(final, slice(column, column + 1))
+        return rollout
+
+    def _learner_loss(self, batch: TrajectoryBatch) -> tuple[th.Tensor, th.Tensor, dict[str, float]]:
+        """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages.
+
+        Returns the loss, the value targets (for PopArt's statistics) and what to log.
+        """
+        policy, steps = self.policy, batch.n_steps
+        popart = policy.value_net
+        out = policy.forward_sequence(
+            batch.observations,
+            batch.episode_starts,
+            policy.join_state(batch.initial_state, batch.learner_state),
+        )
+        target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
+        actions = batch.actions[..., None]
+        behaviour_log_probs = F.log_softmax(batch.behaviour_logits, -1).gather(-1, actions)[..., 0]
+        target_log_probs = F.log_softmax(target_logits, -1).gather(-1, actions)[..., 0]
+        values = popart.unnormalise(out.values.detach())
+        returns = vtrace(
+            behaviour_log_probs,
+            target_log_probs if self.use_vtrace else behaviour_log_probs,
+            batch.rewards,
+            values[:steps],
+            values[steps],
+            batch.terminations,
+            batch.truncations,
+            self.gamma,
+            truncation_values=batch.truncation_values,
+        )
+        vmpo = vmpo_loss(
+            out.logits[:steps],
+            target_logits,
+            batch.actions,
+            returns.advantages / popart.std,
+            self.duals.eta,
+            self.duals.alpha,
+            eps_eta=self.eps_eta,
+            eps_alpha=self.eps_alpha,
+            top_fraction=self.top_fraction,
+        )
+        value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
+        stats = {
+            "train/policy_loss": vmpo.policy_loss.item(),
+            "train/eta_loss": vmpo.eta_loss.item(),
+            "train/alpha_loss": vmpo.alpha_loss.item(),
+            "train/kl": vmpo.kl.item(),
+            "train/eta": vmpo.eta.item(),
+            "train/alpha": vmpo.alpha.item(),
+            "train/value_loss": value_loss.item(),
+            "train/advantage_std": returns.advantages.std().item(),
+        }
+        return vmpo.total + self.vf_coef * value_loss, returns.vs, stats
+
+    def _learner_update(self, batch: TrajectoryBatch) -> None:
+        """One Adam step of the model and the duals, PopArt's statistics, and the target refresh."""
+        lr = self.lr_schedule(self._current_progress_remaining)
+        for optimizer in (self.policy.optimizer, self.dual_optimizer):
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+        loss, value_targets, stats = self._learner_loss(batch)
+        self.policy.optimizer.zero_grad(set_to_none=True)
+        self.dual_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None:
+            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(
+                self.policy.parameters(), self.max_grad_norm
+            ).item()
+        with self._params_lock:
+            self.policy.optimizer.step()
+            self.dual_optimizer.step()
+            self.policy.value_net.update(value_targets)
+            self._n_updates += 1
+        popart = self.policy.value_net
+        stats.update(
+            {
+                "train/loss": loss.item(),
+                "train/learning_rate": lr,
+                "train/popart_mean": popart.mean.item(),
+                "train/popart_std": popart.std.item(),
+            }
+        )
+        self._train_stats.record(stats)
+        if self._n_updates % self.target_update_interval == 0:
+            self._publish_target()
+
+    def _publish_target(self) -> None:
+        """Copy the online model into the target network, and offer it to the acting copy."""
+        with self._params_lock:
+            snapshot = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+        self.target_policy.load_state_dict(snapshot)
+        version = 1 if self._published is None else self._published[0] + 1
+        self._published = (version, snapshot)
+
+    # ------------------------------------------------------------------ logging
+    def dump_logs(self, iteration: int = 0) -> None:
+        for key, value in self._train_stats.pop().items():
+            self.logger.record(key, value)
+        actor_sps, _, _ = self._acting_time.pop()
+        _, learner_sps, learner_busy = self._learner.work.pop()
+        self.logger.record("time/actor_sps", actor_sps)
+        self.logger.record("time/learner_sps", learner_sps)
+        self.logger.record("time/learner_idle", 1.0 - learner_busy)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        super().dump_logs(iteration)
+
+
+def _check_action_space(action_space: spaces.Space, algo: object) -> None:
+    if not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"{type(algo).__name__} supports Discrete action spaces, got {action_space}")
+
+
+def _close_env(env: VecEnv) -> None:
+    """Close a VecEnv; if a worker died, closing politely fails, so terminate what is left."""
+    try:
+        env.close()
+    except Exception:
+        for process in getattr(env.unwrapped, "processes", []):
+            process.terminate()
+            process.join(timeout=5)

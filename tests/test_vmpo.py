@@ -1,0 +1,285 @@
+"""VMPO follows SB3's algorithm contract, with the learner in a thread or inline."""
+
+import csv
+import multiprocessing
+import threading
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+import sb3_ald  # noqa: F401
+from sb3_ald.learner import LearnerError
+from sb3_ald.vmpo import VMPO
+
+SMALL_GTRXL = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
+POLICIES = {
+    "LstmPolicy": {},
+    "GTrXLPolicy": SMALL_GTRXL,
+    "AsymmetricPolicy": {"critic_kwargs": SMALL_GTRXL},
+}
+
+
+def vec_env(n: int = 4, env_id: str = "IMaze-9-v0", seed: int = 0):
+    return make_vec_env(env_id, n_envs=n, seed=seed, vec_env_cls=DummyVecEnv)
+
+
+def make_model(policy: str = "LstmPolicy", n_envs: int = 4, **kwargs) -> VMPO:
+    kwargs = {"n_steps": 8, "batch_size": 4, "seed": 0, "policy_kwargs": POLICIES[policy], **kwargs}
+    return VMPO(policy, vec_env(n_envs), **kwargs)
+
+
+def learner_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "sb3-ald-learner"]
+
+
+def flat_params(model: VMPO) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("async_learner", [True, False])
+def test_learn_returns_self_and_updates_the_model(policy, async_learner):
+    model = make_model(policy, async_learner=async_learner)
+    before = flat_params(model).clone()
+    assert model.learn(256) is model
+    assert model.num_timesteps >= 256
+    assert model._n_updates > 0
+    assert not th.equal(before, flat_params(model))
+    assert learner_threads() == []
+    obs = model.env.reset()
+    actions, state = model.predict(obs, None, np.ones(4, dtype=bool))
+    actions, state = model.predict(obs, state, np.zeros(4, dtype=bool), deterministic=True)
+    assert actions.shape == (4,)
+
+
+def test_synchronous_learning_is_deterministic():
+    params = []
+    for _ in range(2):
+        model = make_model(async_learner=False)
+        model.learn(320)
+        params.append(flat_params(model))
+    th.testing.assert_close(params[0], params[1], rtol=0, atol=0)
+
+
+def test_acting_copy_is_the_target_network_refreshed_every_k_l_updates():
+    model = make_model(async_learner=False, target_update_interval=3)
+    model.learn(8 * 4 * 2)  # two rollouts of 4 trajectories: two updates, no refresh yet
+    acting = th.cat([p.flatten() for p in model.acting_policy.parameters()])
+    assert model._n_updates == 2 and not th.equal(acting, flat_params(model))
+    model.learn(8 * 4 * 2, reset_num_timesteps=False)  # updates 3 and 4; refreshed at 3, used from rollout 4
+    assert model._acting_version == 1
+
+
+def save_load_actions(model: VMPO, loaded: VMPO, n: int) -> None:
+    obs = np.stack([model.observation_space.sample() for _ in range(n)])
+    state_a = state_b = None
+    for t in range(5):
+        starts = np.full(n, t == 0)
+        a, state_a = model.predict(obs, state_a, starts, deterministic=True)
+        b, state_b = loaded.predict(obs, state_b, starts, deterministic=True)
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("policy", POLICIES)
+def test_save_load_round_trip(policy, tmp_path):
+    model = make_model(policy)
+    model.learn(256)
+    model.save(tmp_path / "vmpo")
+    for env in (None, vec_env(4), vec_env(2)):
+        loaded = VMPO.load(tmp_path / "vmpo", env=env)
+        for n in (1, 3):
+            save_load_actions(model, loaded, n)
+        th.testing.assert_close(loaded.duals.eta, model.duals.eta)
+        th.testing.assert_close(loaded.policy.value_net.mu, model.policy.value_net.mu)
+        assert loaded._n_updates == model._n_updates
+    loaded = VMPO.load(tmp_path / "vmpo", env=vec_env(2))
+    loaded.learn(128, reset_num_timesteps=False)  # a loaded model goes on training
+    assert loaded.num_timesteps >= model.num_timesteps + 128
+
+
+def test_get_and_set_parameters():
+    model = make_model()
+    params = model.get_parameters()
+    assert set(params) == {"policy", "policy.optimizer", "duals", "dual_optimizer"}
+    original = {k: v.clone() for k, v in params["policy"].items()}
+    params["policy"] = {k: v + 1.0 if v.is_floating_point() else v for k, v in params["policy"].items()}
+    model.set_parameters(params, exact_match=True)
+    for key, value in model.policy.state_dict().items():
+        if value.is_floating_point():
+            th.testing.assert_close(value, original[key] + 1.0)
+    # the acting copy follows
+    for key, value in model.acting_policy.state_dict().items():
+        th.testing.assert_close(value, model.policy.state_dict()[key])
+    with pytest.raises(ValueError):
+        model.set_parameters({"policy": params["policy"]}, exact_match=True)
+
+
+def test_evaluate_policy_and_callbacks_while_the_learner_thread_runs(tmp_path):
+    model = make_model()
+    eval_env = vec_env(1, seed=1)
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=2)
+    assert 0.0 <= mean <= 1.0
+    checkpoints = CheckpointCallback(save_freq=40, save_path=str(tmp_path / "ckpt"), name_prefix="vmpo")
+    evals = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=60, log_path=str(tmp_path / "eval"))
+    model.learn(640, callback=[checkpoints, evals], progress_bar=True)
+    saved = sorted((tmp_path / "ckpt").glob("vmpo_*_steps.zip"))
+    assert len(saved) >= 3
+    VMPO.load(saved[-1]).predict(eval_env.reset())
+    assert (tmp_path / "eval" / "evaluations.npz").exists()
+
+
+def test_callbacks_fire_on_every_env_step_and_can_stop_training():
+    class Count(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.steps = 0
+
+        def _on_step(self) -> bool:
+            self.steps += 1
+            assert self.locals["infos"] is not None and len(self.locals["dones"]) == 4
+            return self.steps < 10
+
+    model = make_model()
+    count = Count()
+    model.learn(1000, callback=count)
+    assert count.steps == 10 and model.num_timesteps == 40
+    assert learner_threads() == []
+
+
+def test_logs_and_tensorboard_run_dir(tmp_path):
+    model = make_model(tensorboard_log=str(tmp_path / "tb"))
+    model.learn(256, log_interval=2)
+    assert (tmp_path / "tb" / "VMPO_1").is_dir()
+    model = make_model()
+    model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    model.learn(1280, log_interval=2)  # 320 steps per env: every env ends episodes (horizon 150)
+    with open(tmp_path / "csv" / "progress.csv") as f:
+        keys = set(next(csv.reader(f)))
+    expected = {
+        "time/actor_sps",
+        "time/learner_sps",
+        "time/learner_idle",
+        "train/eta",
+        "train/alpha",
+        "train/kl",
+        "train/value_loss",
+        "train/policy_loss",
+        "train/popart_mean",
+        "train/popart_std",
+        "rollout/ep_rew_mean",
+        "rollout/success_rate",
+    }
+    assert expected <= keys
+
+
+def test_learning_rate_schedule_is_followed():
+    model = make_model(learning_rate=lambda progress: 1e-3 * progress, async_learner=False)
+    model.learn(256)
+    lr = model.policy.optimizer.param_groups[0]["lr"]
+    assert 0 < lr < 1e-3
+    assert model.dual_optimizer.param_groups[0]["lr"] == lr
+
+
+def test_set_env_then_learn_on_it():
+    model = make_model()
+    model.learn(128)
+    other = vec_env(4, seed=7)
+    model.set_env(other)
+    assert model.get_env() is other
+    model.learn(128, reset_num_timesteps=False)
+    assert model.num_timesteps >= 256
+
+
+def test_env_id_builds_subprocess_envs_and_close_stops_them():
+    model = VMPO("LstmPolicy", "IMaze-9-v0", n_envs=2, n_steps=4, batch_size=2, seed=0)
+    assert isinstance(model.env, SubprocVecEnv) and model.n_envs == 2
+    model.learn(64)
+    model.close()
+    assert multiprocessing.active_children() == []
+
+
+class BoxActions(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(-1, 1, (2,))
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"n_steps": 0}, "n_steps"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"n_envs": 0}, "n_envs"),
+        ({"policy": "MlpPolicy"}, "policy"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"initial_eta": 0.0}, "initial_eta"),
+        ({"target_update_interval": 0}, "target_update_interval"),
+    ],
+)
+def test_bad_arguments_fail_before_anything_starts(kwargs, name):
+    kwargs = {"policy": "LstmPolicy", "env": "IMaze-9-v0", **kwargs}
+    with pytest.raises(ValueError, match=name):
+        VMPO(**kwargs)
+    assert multiprocessing.active_children() == []
+
+
+def test_continuous_actions_are_refused():
+    with pytest.raises(ValueError, match="Discrete"):
+        VMPO("LstmPolicy", BoxActions(gym.make("IMaze-9-v0")))
+
+
+def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
+    model = make_model()
+
+    def broken(batch):
+        raise FloatingPointError("boom")
+
+    model._learner._update = broken
+    with pytest.raises(LearnerError, match="boom"):
+        model.learn(10_000)
+    assert learner_threads() == []
+
+
+def test_keyboard_interrupt_joins_the_learner():
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps > 100:
+                raise KeyboardInterrupt
+            return True
+
+    model = make_model()
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(10_000, callback=Interrupt())
+    assert learner_threads() == []
+
+
+class CrashingEnv(gym.Wrapper):
+    """Kills its own process after a few steps, as a segfaulting simulator would."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, action):
+        self.steps += 1
+        if self.steps > 30:
+            import os
+
+            os._exit(1)
+        return self.env.step(action)
+
+
+def test_a_crashed_env_subprocess_stops_learn_and_leaves_no_process():
+    env = make_vec_env("IMaze-9-v0", n_envs=2, wrapper_class=CrashingEnv, vec_env_cls=SubprocVecEnv)
+    model = VMPO("LstmPolicy", env, n_steps=4, batch_size=2, seed=0)
+    with pytest.raises(RuntimeError, match="subprocess"):
+        model.learn(10_000)
+    assert learner_threads() == []
+    assert multiprocessing.active_children() == []
