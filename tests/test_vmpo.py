@@ -230,6 +230,13 @@ def test_bad_arguments_fail_before_anything_starts(kwargs, name):
     assert multiprocessing.active_children() == []
 
 
+def test_a_gym_env_is_wrapped_in_a_vec_env():
+    model = VMPO("LstmPolicy", gym.make("IMaze-9-v0"), n_steps=4, batch_size=1, seed=0)
+    assert model.n_envs == 1
+    model.learn(40)
+    assert model.num_timesteps == 40
+
+
 def test_continuous_actions_are_refused():
     with pytest.raises(ValueError, match="Discrete"):
         VMPO("LstmPolicy", BoxActions(gym.make("IMaze-9-v0")))

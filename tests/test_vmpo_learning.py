@@ -1,0 +1,59 @@
+"""VMPO learns tasks that need memory: a quick recall task by default, I-Maze-9 in the slow suite."""
+
+import numpy as np
+import pytest
+from recall_env import RecallEnv
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_ald  # noqa: F401
+from sb3_ald.vmpo import VMPO
+
+
+class StopAtSuccess(BaseCallback):
+    """Stops once the success rate over the last 100 episodes reaches `threshold`."""
+
+    def __init__(self, threshold: float) -> None:
+        super().__init__()
+        self.threshold = threshold
+        self.success = 0.0
+
+    def _on_step(self) -> bool:
+        buffer = self.model.ep_success_buffer
+        if len(buffer) == buffer.maxlen:
+            self.success = float(np.mean(buffer))
+        return self.success < self.threshold
+
+
+@pytest.mark.parametrize("async_learner", [False, True])
+def test_lstm_learns_to_recall_a_cue(async_learner):
+    """A memoryless policy scores 0.5 here; 0.9 needs the LSTM to carry the cue over 6 steps."""
+    env = make_vec_env(RecallEnv, n_envs=16, seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})
+    model = VMPO("LstmPolicy", env, learning_rate=3e-3, batch_size=16, seed=0, async_learner=async_learner)
+    stop = StopAtSuccess(0.9)
+    model.learn(400_000, callback=stop)
+    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+
+
+SLOW_PRESET = {"n_steps": 20, "batch_size": 32, "learning_rate": 1e-3, "target_update_interval": 10}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "policy, policy_kwargs, budget",
+    [
+        ("LstmPolicy", {}, 3_000_000),
+        (
+            "GTrXLPolicy",
+            {"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
+            1_000_000,
+        ),
+    ],
+)
+def test_vmpo_solves_imaze9(policy, policy_kwargs, budget):
+    env = make_vec_env("IMaze-9-v0", n_envs=32, seed=0, vec_env_cls=DummyVecEnv)
+    model = VMPO(policy, env, seed=0, policy_kwargs=policy_kwargs, **SLOW_PRESET)
+    stop = StopAtSuccess(0.9)
+    model.learn(budget, callback=stop)
+    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
