@@ -5,8 +5,19 @@ Importing the package registers the paper's environments with gymnasium
 """
 
 import envs  # noqa: F401  (registers the environments)
+from sb3_ald.ald import ALD
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
 from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
 from sb3_ald.version import __version__
+from sb3_ald.vmpo import VMPO
 
-__all__ = ["AsymmetricPolicy", "GTrXL", "GTrXLMemory", "GTrXLPolicy", "LstmPolicy", "__version__"]
+__all__ = [
+    "ALD",
+    "VMPO",
+    "AsymmetricPolicy",
+    "GTrXL",
+    "GTrXLMemory",
+    "GTrXLPolicy",
+    "LstmPolicy",
+    "__version__",
+]

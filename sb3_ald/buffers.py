@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,3 +114,49 @@ class TrajectoryAccumulator:
         self._pending = [whole.select(slice(self.batch_size, None))] if rest else []
         self._count = rest
         return batch
+
+
+class ReplayBuffer:
+    """FIFO of the most recent `capacity` trajectories, sampled uniformly; safe across threads.
+
+    It holds rollouts as the learner runner left them (with the target model's logits and values),
+    and evicts whole rollouts, oldest first, once more than `capacity` trajectories are held.
+    """
+
+    def __init__(self, capacity: int, seed: int | None = None) -> None:
+        self.capacity = capacity
+        self._rollouts: deque[TrajectoryBatch] = deque()
+        self._count = 0
+        self._lock = threading.Lock()
+        self._generator = th.Generator()
+        if seed is not None:
+            self._generator.manual_seed(seed)
+
+    def __len__(self) -> int:
+        return self._count
+
+    def add(self, rollout: TrajectoryBatch) -> None:
+        with self._lock:
+            self._rollouts.append(rollout)
+            self._count += rollout.n_trajectories
+            while self._count - self._rollouts[0].n_trajectories >= self.capacity:
+                self._count -= self._rollouts.popleft().n_trajectories
+
+    def sample(self, n: int) -> TrajectoryBatch | None:
+        """`n` trajectories drawn uniformly with replacement, or None while the buffer is empty."""
+        with self._lock:
+            if self._count == 0:
+                return None
+            picks = th.randint(self._count, (n,), generator=self._generator).sort().values.tolist()
+            rollouts = list(self._rollouts)
+        parts, start, i = [], 0, 0
+        for rollout in rollouts:
+            end = start + rollout.n_trajectories
+            columns = []
+            while i < n and picks[i] < end:
+                columns.append(picks[i] - start)
+                i += 1
+            if columns:
+                parts.append(rollout.select(th.tensor(columns)))
+            start = end
+        return TrajectoryBatch.cat(parts)

@@ -30,6 +30,8 @@ class Learner:
     :param update: one learner update on a batch of `batch_size` trajectories.
     :param batch_size: trajectories per update.
     :param queue_size: rollouts the queue holds before producers block (asynchronous mode).
+    :param after_update: called after each update, outside the timed work (e.g. to pace against
+        other workers, which counts as idle).
     """
 
     def __init__(
@@ -38,9 +40,11 @@ class Learner:
         update: Callable[[TrajectoryBatch], None],
         batch_size: int,
         queue_size: int,
+        after_update: Callable[[], None] | None = None,
     ) -> None:
         self._prepare = prepare
         self._update = update
+        self._after_update = after_update
         self._accumulator = TrajectoryAccumulator(batch_size)
         self._queue: queue.Queue[TrajectoryBatch] = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
@@ -53,13 +57,19 @@ class Learner:
         """Prepare a rollout and run every update it completes, in the caller's thread."""
         began = time.perf_counter()
         self._accumulator.add(self._prepare(rollout))
-        steps = 0
+        self.work.add(time.perf_counter() - began)
         while (batch := self._accumulator.pop()) is not None:
+            began = time.perf_counter()
             self._update(batch)
-            steps += batch.n_steps * batch.n_trajectories
-        self.work.add(time.perf_counter() - began, steps)
+            self.work.add(time.perf_counter() - began, batch.n_steps * batch.n_trajectories)
+            if self._after_update is not None:
+                self._after_update()
 
     # Threaded use
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()

@@ -31,7 +31,14 @@ from torch import nn
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.learner import Learner
 from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
-from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, cat_states, index_state, sample_actions
+from sb3_ald.policies import (
+    POLICY_ALIASES,
+    RecurrentSequencePolicy,
+    SequenceOutput,
+    cat_states,
+    index_state,
+    sample_actions,
+)
 from sb3_ald.stats import MetricMeans, Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
@@ -198,8 +205,10 @@ class VMPO(OnPolicyAlgorithm):
         # The acting copy belongs to the acting thread, the target copy to the learner thread; both
         # are V-MPO's target network, refreshed together from the online model.
         self.acting_policy = self._frozen_copy(self.policy)
-        self.target_policy = self._frozen_copy(self.policy)
-        self._learner = Learner(self._prepare, self._learner_update, self.batch_size, self.queue_size)
+        self.target_policy = self._frozen_copy(self.learner_model)
+        self._learner = Learner(
+            self._prepare, self._learner_update, self.batch_size, self.queue_size, self._after_learner_update
+        )
         self._train_stats = MetricMeans()
         self._acting_time = Throughput()
         self._params_lock = threading.RLock()  # held while parameters change, and while saving them
@@ -288,7 +297,7 @@ class VMPO(OnPolicyAlgorithm):
                     self.dump_logs(iteration)
         finally:
             self._stop_workers()
-        self._learner.check()
+        self._check_workers()
         callback.on_training_end()
         return self
 
@@ -299,8 +308,8 @@ class VMPO(OnPolicyAlgorithm):
         n_envs = self.env.num_envs
         if self._acting_state is None or len(self._runner_states) != n_envs:
             self._acting_state = self.acting_policy.initial_acting_state(n_envs)
-            learner_state = self.target_policy.split_state(self.target_policy.initial_state(n_envs))[1]
-            self._runner_states = [index_state(learner_state, slice(i, i + 1)) for i in range(n_envs)]
+            runner_state = self._initial_runner_state(n_envs)
+            self._runner_states = [index_state(runner_state, slice(i, i + 1)) for i in range(n_envs)]
         return result
 
     def _start_workers(self) -> None:
@@ -309,6 +318,10 @@ class VMPO(OnPolicyAlgorithm):
 
     def _stop_workers(self) -> None:
         self._learner.stop()
+
+    def _check_workers(self) -> None:
+        """Re-raise what failed in a worker thread."""
+        self._learner.check()
 
     def _submit(self, rollout: TrajectoryBatch) -> None:
         if self.async_learner:
@@ -409,8 +422,24 @@ class VMPO(OnPolicyAlgorithm):
         return values
 
     # ------------------------------------------------------------------ learning (learner thread)
+    @property
+    def learner_model(self) -> RecurrentSequencePolicy:
+        """The model V-MPO trains (VMPO: the policy itself; ALD: the learner)."""
+        return self.policy
+
+    def _initial_runner_state(self, n_envs: int) -> Any:
+        """What the learner runner carries per env: here the learner-only part (Asymm. AC's critic)."""
+        return self.target_policy.split_state(self.target_policy.initial_state(n_envs))[1]
+
+    def _runner_start_state(self, rollout: TrajectoryBatch) -> Any:
+        """The target model's state at the start of a rollout, from the actor's and the carried state."""
+        return self.target_policy.join_state(rollout.initial_state, rollout.learner_state)
+
+    def _runner_carried_state(self, final_state: Any) -> Any:
+        return self.target_policy.split_state(final_state)[1]
+
     def _prepare(self, rollout: TrajectoryBatch) -> TrajectoryBatch:
-        """The learner runner: carry the learner-only state (Asymm. AC's critic memory) per env."""
+        """The learner runner: carry its state per env across rollouts, in production order."""
         if self._runner_states[0] is None:
             return rollout
         ids = rollout.env_ids.tolist()
@@ -420,24 +449,35 @@ class VMPO(OnPolicyAlgorithm):
             out = self.target_policy.forward_sequence(
                 rollout.observations[:steps],
                 rollout.episode_starts[:steps],
-                self.target_policy.join_state(rollout.initial_state, rollout.learner_state),
+                self._runner_start_state(rollout),
             )
-        final = self.target_policy.split_state(out.state)[1]
+        self._runner_outputs(rollout, out)
+        final = self._runner_carried_state(out.state)
         for column, env_id in enumerate(ids):
             self._runner_states[env_id] = index_state(final, slice(column, column + 1))
         return rollout
+
+    def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
+        """Keep what the target model computed (ALD keeps its logits and values); VMPO needs none."""
+
+    def _learner_start_state(self, batch: TrajectoryBatch) -> Any:
+        return self.learner_model.join_state(batch.initial_state, batch.learner_state)
+
+    def _regulariser(
+        self, batch: TrajectoryBatch, logits: th.Tensor
+    ) -> tuple[th.Tensor, dict[str, float]] | None:
+        """An extra learner loss on the online logits (ALD: KL to the actor); VMPO has none."""
+        return None
 
     def _learner_loss(self, batch: TrajectoryBatch) -> tuple[th.Tensor, th.Tensor, dict[str, float]]:
         """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages.
 
         Returns the loss, the value targets (for PopArt's statistics) and what to log.
         """
-        policy, steps = self.policy, batch.n_steps
+        policy, steps = self.learner_model, batch.n_steps
         popart = policy.value_net
         out = policy.forward_sequence(
-            batch.observations,
-            batch.episode_starts,
-            policy.join_state(batch.initial_state, batch.learner_state),
+            batch.observations, batch.episode_starts, self._learner_start_state(batch)
         )
         target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
         actions = batch.actions[..., None]
@@ -477,45 +517,58 @@ class VMPO(OnPolicyAlgorithm):
             "train/value_loss": value_loss.item(),
             "train/advantage_std": returns.advantages.std().item(),
         }
-        return vmpo.total + self.vf_coef * value_loss, returns.vs, stats
+        loss = vmpo.total + self.vf_coef * value_loss
+        regulariser = self._regulariser(batch, out.logits[:steps])
+        if regulariser is not None:
+            loss = loss + regulariser[0]
+            stats.update(regulariser[1])
+        return loss, returns.vs, stats
 
     def _learner_update(self, batch: TrajectoryBatch) -> None:
         """One Adam step of the model and the duals, PopArt's statistics, and the target refresh."""
+        model = self.learner_model
         lr = self.lr_schedule(self._current_progress_remaining)
-        for optimizer in (self.policy.optimizer, self.dual_optimizer):
+        for optimizer in (model.optimizer, self.dual_optimizer):
             for group in optimizer.param_groups:
                 group["lr"] = lr
         loss, value_targets, stats = self._learner_loss(batch)
-        self.policy.optimizer.zero_grad(set_to_none=True)
+        model.optimizer.zero_grad(set_to_none=True)
         self.dual_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.max_grad_norm is not None:
-            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(
-                self.policy.parameters(), self.max_grad_norm
-            ).item()
+            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
         with self._params_lock:
-            self.policy.optimizer.step()
+            model.optimizer.step()
             self.dual_optimizer.step()
-            self.policy.value_net.update(value_targets)
+            model.value_net.update(value_targets)
             self._n_updates += 1
-        popart = self.policy.value_net
         stats.update(
             {
                 "train/loss": loss.item(),
                 "train/learning_rate": lr,
-                "train/popart_mean": popart.mean.item(),
-                "train/popart_std": popart.std.item(),
+                "train/popart_mean": model.value_net.mean.item(),
+                "train/popart_std": model.value_net.std.item(),
             }
         )
         self._train_stats.record(stats)
         if self._n_updates % self.target_update_interval == 0:
             self._publish_target()
 
-    def _publish_target(self) -> None:
-        """Copy the online model into the target network, and offer it to the acting copy."""
+    def _after_learner_update(self) -> None:
+        """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""
+
+    def _snapshot(self, model: RecurrentSequencePolicy) -> dict[str, th.Tensor]:
         with self._params_lock:
-            snapshot = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+            return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    def _publish_target(self) -> None:
+        """Copy the online model into the target network; in VMPO the acting copy is that network."""
+        snapshot = self._snapshot(self.learner_model)
         self.target_policy.load_state_dict(snapshot)
+        self._offer_acting(snapshot)
+
+    def _offer_acting(self, snapshot: dict[str, th.Tensor]) -> None:
+        """Make a whole state dict the acting copy's next parameters, swapped in between rollouts."""
         version = 1 if self._published is None else self._published[0] + 1
         self._published = (version, snapshot)
 

@@ -1,0 +1,178 @@
+"""Distillation of the actor from the learner: N_D workers, lock-free (HOGWILD!) on the actor's parameters.
+
+Each worker samples trajectories from the replay, runs the actor over them from its stored initial
+state and minimises ``alpha_pi KL(pi_A || pi_L) + alpha_V 1/2 (V_L - V_A)^2`` against the learner
+runner's logits and (PopArt-normalised) values; gradients reach the actor only. Workers are threads
+that compute their own gradients and apply them with :class:`HogwildAdam`, without a lock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+import torch as th
+
+from sb3_ald.buffers import ReplayBuffer
+from sb3_ald.losses import categorical_kl, value_distillation_loss
+from sb3_ald.policies import RecurrentSequencePolicy
+from sb3_ald.stats import MetricMeans, Throughput
+
+_IDLE_S = 0.002
+
+
+class DistillError(RuntimeError):
+    """A distill worker failed; the original exception is the cause."""
+
+
+class HogwildAdam(th.optim.Optimizer):
+    """Adam whose update takes the gradients as an argument, so threads can share the parameters.
+
+    Threads cannot share ``param.grad`` (one would zero what another accumulates), so each worker
+    gets its gradients from ``torch.autograd.grad`` and calls :meth:`apply`; the parameters and the
+    moments are updated in place without a lock, as HOGWILD! does. The state is created up front, so
+    concurrent first steps cannot race on it. ``step`` reads ``param.grad`` for single-threaded use.
+    """
+
+    def __init__(
+        self,
+        params: Iterable[th.Tensor],
+        lr: float = 1e-4,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        super().__init__(params, {"lr": lr, "betas": betas, "eps": eps})
+        for group in self.param_groups:
+            for p in group["params"]:
+                self.state[p] = {
+                    "step": th.zeros(()),
+                    "exp_avg": th.zeros_like(p, memory_format=th.preserve_format),
+                    "exp_avg_sq": th.zeros_like(p, memory_format=th.preserve_format),
+                }
+
+    @th.no_grad()
+    def apply(self, grads: list[th.Tensor | None]) -> None:
+        """One Adam step with `grads`, one per parameter in ``param_groups`` order (None: skip)."""
+        grads_iter = iter(grads)
+        for group in self.param_groups:
+            beta1, beta2 = group["betas"]
+            for p in group["params"]:
+                grad = next(grads_iter)
+                if grad is None:
+                    continue
+                state = self.state[p]
+                state["step"] += 1
+                step = state["step"].item()
+                state["exp_avg"].mul_(beta1).add_(grad, alpha=1 - beta1)
+                state["exp_avg_sq"].mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+                denom = (state["exp_avg_sq"] / (1 - beta2**step)).sqrt_().add_(group["eps"])
+                # Through .data: another worker's backward may still hold these parameters, and
+                # HOGWILD! lets it read them mid-update instead of failing autograd's version check.
+                p.data.addcdiv_(state["exp_avg"], denom, value=-group["lr"] / (1 - beta1**step))
+
+    def step(self, closure: Callable[[], float] | None = None) -> float | None:  # type: ignore[override]
+        loss = closure() if closure is not None else None
+        self.apply([p.grad for group in self.param_groups for p in group["params"]])
+        return loss
+
+
+class Distiller:
+    """Distill steps on the actor, inline or from `n_workers` threads.
+
+    :param actor: the shared actor (its parameters are what HOGWILD! updates).
+    :param optimizer: the actor's :class:`HogwildAdam`.
+    :param replay: where trajectories with the learner runner's targets come from.
+    :param batch_size: trajectories per distill step.
+    :param policy_coef: alpha_pi.
+    :param value_coef: alpha_V.
+    :param n_workers: threads in asynchronous mode.
+    :param may_step: asked before each threaded step; False makes the worker wait (DpRL pacing).
+    :param after_step: called after each step with the running count of steps (K_A publishing).
+    :param learning_rate: called before each step for the current learning rate.
+    """
+
+    def __init__(
+        self,
+        actor: RecurrentSequencePolicy,
+        optimizer: HogwildAdam,
+        replay: ReplayBuffer,
+        batch_size: int,
+        policy_coef: float,
+        value_coef: float,
+        n_workers: int,
+        may_step: Callable[[], bool],
+        after_step: Callable[[int], None],
+        learning_rate: Callable[[], float],
+    ) -> None:
+        self.actor, self.optimizer, self.replay = actor, optimizer, replay
+        self.batch_size, self.policy_coef, self.value_coef = batch_size, policy_coef, value_coef
+        self.n_workers = n_workers
+        self._may_step, self._after_step, self._learning_rate = may_step, after_step, learning_rate
+        self._params = list(actor.parameters())
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._count_lock = threading.Lock()
+        self.steps = 0
+        self.error: BaseException | None = None
+        self.work = Throughput()  # agent steps distilled
+        self.stats = MetricMeans()
+
+    def step(self) -> bool:
+        """One distill step on a replay sample; False if the replay is still empty."""
+        batch = self.replay.sample(self.batch_size)
+        if batch is None:
+            return False
+        began = time.perf_counter()
+        steps = batch.n_steps
+        out = self.actor.forward_sequence(
+            batch.observations[:steps], batch.episode_starts[:steps], batch.initial_state
+        )
+        policy_kl = categorical_kl(out.logits, batch.target_logits).mean()
+        value_loss = value_distillation_loss(out.values, batch.target_values)
+        loss = self.policy_coef * policy_kl + self.value_coef * value_loss
+        grads = th.autograd.grad(loss, self._params, allow_unused=True)
+        lr = self._learning_rate()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        self.optimizer.apply(list(grads))
+        with self._count_lock:
+            self.steps += 1
+            count = self.steps
+        self.work.add(time.perf_counter() - began, steps * batch.n_trajectories)
+        self.stats.record(
+            {"train/distill_policy_kl": policy_kl.item(), "train/distill_value_loss": value_loss.item()}
+        )
+        self._after_step(count)
+        return True
+
+    def start(self) -> None:
+        self._stop.clear()
+        self.error = None
+        self._threads = [
+            threading.Thread(target=self._run, name=f"sb3-ald-distill-{i}", daemon=True)
+            for i in range(self.n_workers)
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def stop(self) -> None:
+        """Stop every worker after its current step and wait for them."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join()
+        self._threads = []
+
+    def check(self) -> None:
+        """Re-raise a worker's exception in the caller."""
+        if self.error is not None:
+            raise DistillError(f"a distill worker failed: {self.error!r}") from self.error
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                if not (self._may_step() and self.step()):
+                    time.sleep(_IDLE_S)
+        except BaseException as error:  # re-raised in the main thread by check()
+            self.error = error
+            self._stop.set()

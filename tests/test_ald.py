@@ -1,0 +1,343 @@
+"""ALD: the runner, replay, distillation, gradient routing, pacing, and SB3's contract."""
+
+import csv
+import threading
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from recall_env import RecallEnv
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_ald  # noqa: F401
+from sb3_ald.ald import ALD
+from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
+from sb3_ald.distill import DistillError, HogwildAdam
+from sb3_ald.policies import GTrXLPolicy
+
+SMALL_LEARNER = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
+
+
+def vec_env(n: int = 4, seed: int = 0):
+    return make_vec_env("IMaze-9-v0", n_envs=n, seed=seed, vec_env_cls=DummyVecEnv)
+
+
+def make_ald(n_envs: int = 4, **kwargs) -> ALD:
+    kwargs = {
+        "n_steps": 8,
+        "batch_size": 4,
+        "seed": 0,
+        "learner_policy_kwargs": SMALL_LEARNER,
+        "n_distill_workers": 2,
+        **kwargs,
+    }
+    return ALD("LstmPolicy", vec_env(n_envs), **kwargs)
+
+
+def params(module: th.nn.Module) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in module.parameters()]).clone()
+
+
+def worker_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name.startswith("sb3-ald-")]
+
+
+@pytest.mark.parametrize("async_learner", [True, False])
+def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
+    model = make_ald(async_learner=async_learner)
+    actor, learner = params(model.policy), params(model.learner)
+    assert model.learn(512) is model
+    assert model._n_updates > 0 and model._distiller.steps > 0
+    assert not th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
+    assert worker_threads() == []
+    obs = model.env.reset()
+    actions, state = model.predict(obs, None, np.ones(4, dtype=bool), deterministic=True)
+    assert actions.shape == (4,) and isinstance(state, tuple)  # the LSTM actor's state
+
+
+def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_actor():
+    model = make_ald(async_learner=False)
+    model.learn(64)
+    batch = model.replay.sample(4)
+    actor, learner = params(model.policy), params(model.learner)
+    model._learner_update(batch)
+    assert th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
+    learner = params(model.learner)
+    assert model._distiller.step()
+    assert th.equal(learner, params(model.learner)) and not th.equal(actor, params(model.policy))
+
+
+def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
+    model = make_ald(async_learner=False, learner_kl_coef=2.0)
+    model.learn(64)
+    batch = model.replay.sample(4)
+    logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
+    loss, stats = model._regulariser(batch, logits)
+    p = batch.behaviour_logits.softmax(-1)
+    expected = (p * (p.log() - logits.log_softmax(-1))).sum(-1).mean()
+    th.testing.assert_close(loss, 2.0 * expected)
+    assert stats["train/learner_actor_kl"] == pytest.approx(expected.item())
+    loss.backward()
+    assert logits.grad is not None and not batch.behaviour_logits.requires_grad
+
+
+def test_runner_carries_the_learner_memory_across_rollouts():
+    """The runner's targets for two consecutive rollouts equal one pass over both (same target net)."""
+    model = make_ald(async_learner=False, target_update_interval=1000)
+    _, cb = model._setup_learn(10_000, None, True, "ALD", False)
+    rollouts = [model._prepare(model.collect_rollouts(model.env, cb, 8)) for _ in range(2)]
+    obs = th.cat([r.observations[:8] for r in rollouts])
+    starts = th.cat([r.episode_starts[:8] for r in rollouts])
+    with th.no_grad():
+        whole = model.target_policy.forward_sequence(obs, starts, model.target_policy.initial_state(4))
+    th.testing.assert_close(th.cat([r.target_logits for r in rollouts]), whole.logits, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(th.cat([r.target_values for r in rollouts]), whole.values, atol=1e-5, rtol=1e-5)
+    assert len(model.replay) == 8
+
+
+def test_acting_copy_follows_the_distilled_actor_every_k_a_steps():
+    model = make_ald(async_learner=False, actor_update_interval=3, target_dprl=1.0)
+    model.learn(256)
+    expected_versions = 1 + model._distiller.steps // 3  # one at setup, then every K_A steps
+    assert model._published[0] == expected_versions
+    published = model._published[1]
+    assert all(k in published for k in model.policy.state_dict())
+
+
+def test_synchronous_dprl_and_determinism():
+    runs = []
+    for _ in range(2):
+        model = make_ald(async_learner=False, target_dprl=3.0)
+        model.learn(512)
+        assert model._dprl() >= 3.0
+        assert model._dprl() < 3.0 + 4 * 8 / model._learner.work.total_items * 2  # at most a step over
+        runs.append((params(model.policy), params(model.learner)))
+    th.testing.assert_close(runs[0][0], runs[1][0], rtol=0, atol=0)
+    th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
+
+
+def test_async_target_dprl_is_held():
+    model = make_ald(target_dprl=2.0, n_distill_workers=2)
+    model.learn(2048)
+    assert 1.5 <= model._dprl() <= 3.0
+
+
+def test_hogwild_adam_matches_torch_adam():
+    th.manual_seed(0)
+    a, b = th.nn.Linear(3, 2), th.nn.Linear(3, 2)
+    b.load_state_dict(a.state_dict())
+    ours, theirs = HogwildAdam(a.parameters(), lr=1e-2), th.optim.Adam(b.parameters(), lr=1e-2)
+    for _ in range(5):
+        x = th.randn(4, 3)
+        grads = th.autograd.grad(a(x).pow(2).sum(), list(a.parameters()))
+        ours.apply(list(grads))
+        theirs.zero_grad()
+        b(x).pow(2).sum().backward()
+        theirs.step()
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        th.testing.assert_close(p, q)
+    theirs.zero_grad()
+    b(x).sum().backward()
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        p.grad = q.grad.clone()
+    ours.step()
+    theirs.step()
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        th.testing.assert_close(p, q)
+
+
+def small_batch(n: int, tag: float) -> TrajectoryBatch:
+    t = 3
+    return TrajectoryBatch(
+        observations=th.full((t + 1, n, 2), tag),
+        episode_starts=th.zeros(t + 1, n),
+        actions=th.zeros(t, n, dtype=th.long),
+        rewards=th.zeros(t, n),
+        terminations=th.zeros(t, n, dtype=th.bool),
+        truncations=th.zeros(t, n, dtype=th.bool),
+        truncation_values=th.zeros(t, n),
+        behaviour_logits=th.zeros(t, n, 2),
+        initial_state=(th.zeros(1, n, 4), th.zeros(1, n, 4)),
+        env_ids=th.arange(n),
+    )
+
+
+def test_replay_is_a_fifo_of_trajectories_sampled_uniformly():
+    replay = ReplayBuffer(capacity=8, seed=0)
+    assert replay.sample(2) is None
+    for tag in range(5):
+        replay.add(small_batch(4, float(tag)))
+    assert len(replay) == 8  # the last two rollouts
+    tags = replay.sample(4000).observations[0, :, 0]
+    counts = th.bincount(tags.long(), minlength=5)
+    assert counts[:3].sum() == 0 and abs(counts[3].item() - counts[4].item()) < 300
+
+
+def test_replay_is_thread_safe():
+    replay = ReplayBuffer(capacity=64, seed=0)
+    replay.add(small_batch(4, 0.0))
+    errors = []
+
+    def add():
+        for i in range(200):
+            replay.add(small_batch(4, float(i)))
+
+    def sample():
+        try:
+            for _ in range(200):
+                assert replay.sample(16).n_trajectories == 16
+        except Exception as error:
+            errors.append(error)
+
+    threads = [threading.Thread(target=f) for f in (add, sample, sample)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == [] and len(replay) <= 64 + 4
+
+
+def test_save_load_has_one_entry_each_and_continues(tmp_path):
+    model = make_ald()
+    model.learn(256)
+    model.save(tmp_path / "ald")
+    names = set(zipfile.ZipFile(tmp_path / "ald.zip").namelist())
+    expected = {"policy.pth", "learner.pth", "policy.optimizer.pth", "learner.optimizer.pth", "duals.pth"}
+    assert expected | {"dual_optimizer.pth"} <= names
+    loaded = ALD.load(tmp_path / "ald")  # no env: predict still works
+    obs = np.stack([model.observation_space.sample() for _ in range(3)])
+    state_a = state_b = None
+    for t in range(4):
+        a, state_a = model.predict(obs, state_a, np.full(3, t == 0), deterministic=True)
+        b, state_b = loaded.predict(obs, state_b, np.full(3, t == 0), deterministic=True)
+        np.testing.assert_array_equal(a, b)
+    th.testing.assert_close(params(loaded.learner), params(model.learner))
+    assert isinstance(loaded.learner, GTrXLPolicy)
+    th.testing.assert_close(
+        loaded.policy.optimizer.state_dict()["state"][0]["exp_avg"],
+        model.policy.optimizer.state_dict()["state"][0]["exp_avg"],
+    )
+    loaded = ALD.load(tmp_path / "ald", env=vec_env(2))
+    loaded.learn(128, reset_num_timesteps=False)
+    assert loaded.num_timesteps >= model.num_timesteps + 128
+
+
+def test_evaluate_policy_and_callbacks_while_distill_threads_run(tmp_path):
+    model = make_ald(tensorboard_log=str(tmp_path / "tb"))
+    eval_env = vec_env(1, seed=1)
+    checkpoints = CheckpointCallback(save_freq=40, save_path=str(tmp_path / "ckpt"), name_prefix="ald")
+    evals = EvalCallback(eval_env, n_eval_episodes=1, eval_freq=60, log_path=str(tmp_path / "eval"))
+    model.learn(640, callback=[checkpoints, evals], progress_bar=True)
+    saved = sorted((tmp_path / "ckpt").glob("ald_*_steps.zip"))
+    assert len(saved) >= 3
+    ALD.load(saved[-1]).predict(eval_env.reset())
+    assert (tmp_path / "tb" / "ALD_1").is_dir()
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=2)
+    assert 0.0 <= mean <= 1.0
+    assert worker_threads() == []
+
+
+def test_logged_keys(tmp_path):
+    model = make_ald()
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(1280, log_interval=2)
+    with open(tmp_path / "progress.csv") as f:
+        keys = set(next(csv.reader(f)))
+    expected = {
+        "time/actor_sps",
+        "time/learner_sps",
+        "time/distill_sps",
+        "time/learner_idle",
+        "train/dprl_ratio",
+        "train/distill_policy_kl",
+        "train/distill_value_loss",
+        "train/learner_actor_kl",
+        "train/eta",
+        "train/alpha",
+        "train/kl",
+        "train/value_loss",
+        "rollout/success_rate",
+        "rollout/ep_rew_mean",
+    }
+    assert expected <= keys
+
+
+def test_a_distill_worker_exception_stops_learn():
+    model = make_ald()
+
+    def broken():
+        raise FloatingPointError("distill boom")
+
+    model._distiller.step = broken
+    with pytest.raises(DistillError, match="distill boom"):
+        model.learn(100_000)
+    assert worker_threads() == []
+
+
+def test_keyboard_interrupt_and_close_leave_nothing_running():
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps > 200:
+                raise KeyboardInterrupt
+            return True
+
+    model = make_ald()
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(100_000, callback=Interrupt())
+    assert worker_threads() == []
+    model.close()
+    assert worker_threads() == []
+
+
+class BoxActions(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(-1, 1, (2,))
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"learner_policy": "MlpPolicy"}, "learner_policy"),
+        ({"learner_policy": th.nn.Linear}, "learner_policy"),
+        ({"n_distill_workers": -1}, "n_distill_workers"),
+        ({"replay_size": 2}, "replay_size"),
+        ({"distill_policy_coef": -1.0}, "distill_policy_coef"),
+        ({"distill_value_coef": -0.1}, "distill_value_coef"),
+        ({"learner_kl_coef": -1.0}, "learner_kl_coef"),
+        ({"target_dprl": 0.0}, "target_dprl"),
+        ({"actor_update_interval": 0}, "actor_update_interval"),
+    ],
+)
+def test_bad_arguments(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        ALD("LstmPolicy", "IMaze-9-v0", batch_size=4, **kwargs)
+    assert worker_threads() == []
+
+
+def test_continuous_actions_are_refused():
+    with pytest.raises(ValueError, match="Discrete"):
+        ALD("LstmPolicy", BoxActions(gym.make("IMaze-9-v0")))
+
+
+def test_ald_learns_to_recall_with_the_actor_distilled_from_the_learner():
+    env = make_vec_env(RecallEnv, n_envs=16, seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})
+    model = ALD(
+        "LstmPolicy",
+        env,
+        learner_policy_kwargs=SMALL_LEARNER,
+        learning_rate=3e-3,
+        batch_size=16,
+        seed=0,
+        async_learner=False,
+    )
+    model.learn(60_000)
+    eval_env = make_vec_env(RecallEnv, n_envs=8, seed=1, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})
+    actor_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=100)
+    assert actor_return >= 0.9  # the deployed actor, trained by distillation only
