@@ -44,8 +44,9 @@ class ALD(VMPO):
     :param actor_update_interval: K_A, distill steps between refreshes of the acting copy.
     :param learner_kl_coef: weight of KL(pi_A || pi_L) in the learner's loss (gradient into the learner).
     :param target_dprl: actor agent steps distilled per learner agent step to hold; the distill workers
-        wait when ahead and the learner when behind. None lets both run as fast as they go
-        (synchronous mode then uses 4).
+        wait when ahead and the learner when behind. The default is where the paper finds gains
+        saturate; unthrottled workers mostly take CPU from the learner. None lets both run as fast as
+        they go (synchronous mode then uses 4).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
@@ -63,7 +64,7 @@ class ALD(VMPO):
         distill_value_coef: float = 0.1,
         actor_update_interval: int = 10,
         learner_kl_coef: float = 1.0,
-        target_dprl: float | None = None,
+        target_dprl: float | None = 10.0,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 64,
         _init_setup_model: bool = True,
