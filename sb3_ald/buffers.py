@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import threading
-from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch as th
 
-from sb3_ald.policies import cat_states, index_state
+from sb3_ald.policies import assign_state, cat_states, index_state
 
 # Fields indexed [T(+1), B, ...] (batch on axis 1), and those indexed [B] (axis 0).
 _TIME_MAJOR = (
@@ -116,16 +115,27 @@ class TrajectoryAccumulator:
         return batch
 
 
-class ReplayBuffer:
-    """FIFO of the most recent `capacity` trajectories, sampled uniformly; safe across threads.
+class ReplaySample(NamedTuple):
+    """What distillation needs of `n` trajectories: the actor's inputs and the learner's targets."""
 
-    It holds rollouts as the learner runner left them (with the target model's logits and values),
-    and evicts whole rollouts, oldest first, once more than `capacity` trajectories are held.
+    observations: th.Tensor  # [T, n, *obs]
+    episode_starts: th.Tensor  # [T, n]
+    initial_state: Any  # the actor's recurrent state before step 0
+    target_logits: th.Tensor  # [T, n, A]
+    target_values: th.Tensor  # [T, n], PopArt-normalised
+
+
+class ReplayBuffer:
+    """FIFO of the most recent `capacity` trajectories with the learner runner's targets; thread-safe.
+
+    A ring of preallocated tensors, so that sampling is one gather per field however many
+    rollouts the sample spans (distill workers sample constantly).
     """
 
     def __init__(self, capacity: int, seed: int | None = None) -> None:
         self.capacity = capacity
-        self._rollouts: deque[TrajectoryBatch] = deque()
+        self._storage: ReplaySample | None = None
+        self._next = 0
         self._count = 0
         self._lock = threading.Lock()
         self._generator = th.Generator()
@@ -136,27 +146,43 @@ class ReplayBuffer:
         return self._count
 
     def add(self, rollout: TrajectoryBatch) -> None:
+        """Keep the rollout's trajectories (the runner must have set its target logits and values)."""
+        steps = rollout.n_steps
+        fields = ReplaySample(
+            rollout.observations[:steps],
+            rollout.episode_starts[:steps],
+            rollout.initial_state,
+            rollout.target_logits,
+            rollout.target_values,
+        )
+        n = rollout.n_trajectories
+        if n > self.capacity:
+            keep = th.arange(n - self.capacity, n)
+            fields, n = _sample_fields(fields, keep), self.capacity
         with self._lock:
-            self._rollouts.append(rollout)
-            self._count += rollout.n_trajectories
-            while self._count - self._rollouts[0].n_trajectories >= self.capacity:
-                self._count -= self._rollouts.popleft().n_trajectories
+            if self._storage is None:
+                self._storage = _sample_fields(fields, th.zeros(self.capacity, dtype=th.long))
+            slots = (self._next + th.arange(n)) % self.capacity
+            for stored, new in zip(
+                self._storage[:2] + self._storage[3:], fields[:2] + fields[3:], strict=True
+            ):
+                stored[:, slots] = new
+            assign_state(self._storage.initial_state, slots, fields.initial_state)
+            self._next = (self._next + n) % self.capacity
+            self._count = min(self._count + n, self.capacity)
 
-    def sample(self, n: int) -> TrajectoryBatch | None:
+    def sample(self, n: int) -> ReplaySample | None:
         """`n` trajectories drawn uniformly with replacement, or None while the buffer is empty."""
         with self._lock:
-            if self._count == 0:
+            if self._storage is None:
                 return None
-            picks = th.randint(self._count, (n,), generator=self._generator).sort().values.tolist()
-            rollouts = list(self._rollouts)
-        parts, start, i = [], 0, 0
-        for rollout in rollouts:
-            end = start + rollout.n_trajectories
-            columns = []
-            while i < n and picks[i] < end:
-                columns.append(picks[i] - start)
-                i += 1
-            if columns:
-                parts.append(rollout.select(th.tensor(columns)))
-            start = end
-        return TrajectoryBatch.cat(parts)
+            index = th.randint(self._count, (n,), generator=self._generator)
+            return _sample_fields(self._storage, index)
+
+
+def _sample_fields(sample: ReplaySample, index: th.Tensor) -> ReplaySample:
+    index = index.to(sample.observations.device)
+    tensors = [x.index_select(1, index) for x in (*sample[:2], *sample[3:])]
+    return ReplaySample(
+        tensors[0], tensors[1], index_state(sample.initial_state, index), tensors[2], tensors[3]
+    )

@@ -124,10 +124,7 @@ class Distiller:
         if batch is None:
             return False
         began = time.perf_counter()
-        steps = batch.n_steps
-        out = self.actor.forward_sequence(
-            batch.observations[:steps], batch.episode_starts[:steps], batch.initial_state
-        )
+        out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
         policy_kl = categorical_kl(out.logits, batch.target_logits).mean()
         value_loss = value_distillation_loss(out.values, batch.target_values)
         loss = self.policy_coef * policy_kl + self.value_coef * value_loss
@@ -139,7 +136,7 @@ class Distiller:
         with self._count_lock:
             self.steps += 1
             count = self.steps
-        self.work.add(time.perf_counter() - began, steps * batch.n_trajectories)
+        self.work.add(time.perf_counter() - began, batch.target_values.numel())
         self.stats.record(
             {"train/distill_policy_kl": policy_kl.item(), "train/distill_value_loss": value_loss.item()}
         )

@@ -70,10 +70,6 @@ class Learner:
     def stopping(self) -> bool:
         return self._stop.is_set()
 
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
     def start(self) -> None:
         self._stop.clear()
         self.error = None

@@ -73,6 +73,19 @@ def index_state(state: Any, index: th.Tensor | slice) -> Any:
     return tuple(x[:, index] for x in state)
 
 
+def assign_state(state: Any, index: th.Tensor, values: Any) -> None:
+    """Write `values` into the batch columns `index` of a recurrent state, in place."""
+    if isinstance(state, AsymmetricState):
+        assign_state(state.lstm, index, values.lstm)
+        assign_state(state.critic, index, values.critic)
+    elif isinstance(state, GTrXLMemory):
+        state.states[:, :, index] = values.states
+        state.valid[:, index] = values.valid
+    else:
+        for stored, new in zip(state, values, strict=True):
+            stored[:, index] = new
+
+
 def sample_actions(logits: th.Tensor, deterministic: bool = False) -> th.Tensor:
     """Greedy or sampled actions from logits [..., A].
 
@@ -280,15 +293,25 @@ class LstmPolicy(RecurrentSequencePolicy):
     def lstm_sequence(
         self, features: th.Tensor, episode_starts: th.Tensor, state: LstmState
     ) -> tuple[th.Tensor, LstmState]:
-        """LSTM over [T, B, F] features, resetting the state where an episode starts."""
-        state = _mask_lstm_state(state, episode_starts[0])
-        if not episode_starts[1:].any():
-            return self.lstm(features, state)
-        outputs = []
-        for t in range(features.shape[0]):
+        """LSTM over [T, B, F] features, resetting the state where an episode starts.
+
+        The state only needs masking where some column resets, so stretches without a reset go
+        through one fused LSTM call each. A fused call costs about three single steps (measured on
+        CPU), so when resets are dense the steps run one by one instead.
+        """
+        n_steps = features.shape[0]
+        cuts = (th.nonzero(episode_starts[1:].any(dim=1)).flatten() + 1).tolist()
+        if 3 * (len(cuts) + 1) <= n_steps:
+            outputs = []
+            for begin, end in zip([0, *cuts], [*cuts, n_steps], strict=True):
+                output, state = self.lstm(features[begin:end], _mask_lstm_state(state, episode_starts[begin]))
+                outputs.append(output)
+            return (outputs[0] if len(outputs) == 1 else th.cat(outputs)), state
+        steps = []
+        for t in range(n_steps):
             state = self._lstm_step(features[t], _mask_lstm_state(state, episode_starts[t]))
-            outputs.append(state[0][0])
-        return th.stack(outputs), state
+            steps.append(state[0][0])
+        return th.stack(steps), state
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
         hidden, state = self.lstm_sequence(self._features(obs, obs.shape[:2]), episode_starts.float(), state)

@@ -33,7 +33,7 @@ class Throughput:
     """Seconds spent working and items processed since the last `pop`, against wall time.
 
     ``rate`` is items per second of working time, ``busy`` the fraction of wall time spent working;
-    ``total_items`` counts every item ever added.
+    ``total_items`` and ``total_seconds`` count everything ever added.
     """
 
     def __init__(self) -> None:
@@ -41,6 +41,7 @@ class Throughput:
         self._seconds = 0.0
         self._items = 0
         self.total_items = 0
+        self.total_seconds = 0.0
         self._since = time.perf_counter()
 
     def add(self, seconds: float, items: int = 0) -> None:
@@ -48,6 +49,7 @@ class Throughput:
             self._seconds += seconds
             self._items += items
             self.total_items += items
+            self.total_seconds += seconds
 
     def pop(self) -> tuple[float, float, float]:
         """(items per working second, items per wall second, busy fraction) since the last pop."""

@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from recall_env import RecallEnv
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from helpers import BoxActions, Interrupt, RecallEnv, worker_threads
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -44,10 +44,6 @@ def params(module: th.nn.Module) -> th.Tensor:
     return th.cat([p.detach().flatten() for p in module.parameters()]).clone()
 
 
-def worker_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name.startswith("sb3-ald-")]
-
-
 @pytest.mark.parametrize("async_learner", [True, False])
 def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
     model = make_ald(async_learner=async_learner)
@@ -61,10 +57,16 @@ def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
     assert actions.shape == (4,) and isinstance(state, tuple)  # the LSTM actor's state
 
 
+def prepared_rollout(model: ALD) -> TrajectoryBatch:
+    """One rollout through the learner runner, as the learner receives it."""
+    _, callback = model._setup_learn(10_000, None, True, "ALD", False)
+    return model._prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+
+
 def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_actor():
     model = make_ald(async_learner=False)
     model.learn(64)
-    batch = model.replay.sample(4)
+    batch = prepared_rollout(model)
     actor, learner = params(model.policy), params(model.learner)
     model._learner_update(batch)
     assert th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
@@ -75,8 +77,7 @@ def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_act
 
 def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
     model = make_ald(async_learner=False, learner_kl_coef=2.0)
-    model.learn(64)
-    batch = model.replay.sample(4)
+    batch = prepared_rollout(model)
     logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
     loss, stats = model._regulariser(batch, logits)
     p = batch.behaviour_logits.softmax(-1)
@@ -163,8 +164,10 @@ def small_batch(n: int, tag: float) -> TrajectoryBatch:
         truncations=th.zeros(t, n, dtype=th.bool),
         truncation_values=th.zeros(t, n),
         behaviour_logits=th.zeros(t, n, 2),
-        initial_state=(th.zeros(1, n, 4), th.zeros(1, n, 4)),
+        initial_state=(th.full((1, n, 4), tag), th.zeros(1, n, 4)),
         env_ids=th.arange(n),
+        target_logits=th.zeros(t, n, 2),
+        target_values=th.full((t, n), tag),
     )
 
 
@@ -174,9 +177,13 @@ def test_replay_is_a_fifo_of_trajectories_sampled_uniformly():
     for tag in range(5):
         replay.add(small_batch(4, float(tag)))
     assert len(replay) == 8  # the last two rollouts
-    tags = replay.sample(4000).observations[0, :, 0]
+    sample = replay.sample(4000)
+    tags = sample.observations[0, :, 0]
     counts = th.bincount(tags.long(), minlength=5)
     assert counts[:3].sum() == 0 and abs(counts[3].item() - counts[4].item()) < 300
+    # every field of a sampled trajectory comes from the same stored trajectory
+    th.testing.assert_close(sample.initial_state[0][0, :, 0], tags)
+    th.testing.assert_close(sample.target_values[1], tags)
 
 
 def test_replay_is_thread_safe():
@@ -191,7 +198,9 @@ def test_replay_is_thread_safe():
     def sample():
         try:
             for _ in range(200):
-                assert replay.sample(16).n_trajectories == 16
+                sample = replay.sample(16)
+                assert sample.observations.shape[1] == 16
+                th.testing.assert_close(sample.target_values[0], sample.observations[0, :, 0])
         except Exception as error:
             errors.append(error)
 
@@ -200,7 +209,7 @@ def test_replay_is_thread_safe():
         thread.start()
     for thread in threads:
         thread.join()
-    assert errors == [] and len(replay) <= 64 + 4
+    assert errors == [] and len(replay) == 64
 
 
 def test_save_load_has_one_entry_each_and_continues(tmp_path):
@@ -281,24 +290,12 @@ def test_a_distill_worker_exception_stops_learn():
 
 
 def test_keyboard_interrupt_and_close_leave_nothing_running():
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps > 200:
-                raise KeyboardInterrupt
-            return True
-
     model = make_ald()
     with pytest.raises(KeyboardInterrupt):
-        model.learn(100_000, callback=Interrupt())
+        model.learn(100_000, callback=Interrupt(after=150))
     assert worker_threads() == []
     model.close()
     assert worker_threads() == []
-
-
-class BoxActions(gym.Wrapper):
-    def __init__(self, env):
-        super().__init__(env)
-        self.action_space = gym.spaces.Box(-1, 1, (2,))
 
 
 @pytest.mark.parametrize(
@@ -336,6 +333,7 @@ def test_ald_learns_to_recall_with_the_actor_distilled_from_the_learner():
         batch_size=16,
         seed=0,
         async_learner=False,
+        target_dprl=4.0,
     )
     model.learn(60_000)
     eval_env = make_vec_env(RecallEnv, n_envs=8, seed=1, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})

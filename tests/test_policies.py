@@ -32,12 +32,15 @@ def make(name: str, env_id: str = "IMaze-9-v0", seed: int = 0):
     return cls(env.observation_space, env.action_space, lambda _: 1e-3, **kwargs), env
 
 
-def random_batch(policy, t: int = 12, b: int = 3, seed: int = 0):
+def random_batch(policy, t: int = 12, b: int = 3, seed: int = 0, dense: bool = False):
+    """Random observations with episode starts: two (fused LSTM stretches) or at most steps (dense)."""
     gen = th.Generator().manual_seed(seed)
     obs = th.rand(t, b, *policy.observation_space.shape, generator=gen)
     starts = th.zeros(t, b)
     starts[0] = 1
     starts[5, 1] = starts[9, 2] = 1
+    if dense:
+        starts[1::2, 0] = starts[2::4, 2] = 1
     return obs, starts
 
 
@@ -55,11 +58,12 @@ def test_predict_single_and_batched(name):
         policy.predict(np.zeros((2, 4)))
 
 
+@pytest.mark.parametrize("dense", [False, True])
 @pytest.mark.parametrize("name", POLICIES)
-def test_acting_step_by_step_equals_the_sequence_method(name):
+def test_acting_step_by_step_equals_the_sequence_method(name, dense):
     """The lean batch-1 acting path gives the logits (so the greedy actions) of the batched path."""
     policy, _ = make(name)
-    obs, starts = random_batch(policy)
+    obs, starts = random_batch(policy, dense=dense)
     with th.no_grad():
         logits = policy.forward_sequence(obs, starts, policy.initial_state(3)).logits
         state, stepped = policy.initial_acting_state(3), []

@@ -2,12 +2,12 @@
 
 import csv
 import multiprocessing
-import threading
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import BoxActions, Interrupt, worker_threads
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -35,10 +35,6 @@ def make_model(policy: str = "LstmPolicy", n_envs: int = 4, **kwargs) -> VMPO:
     return VMPO(policy, vec_env(n_envs), **kwargs)
 
 
-def learner_threads() -> list[threading.Thread]:
-    return [t for t in threading.enumerate() if t.name == "sb3-ald-learner"]
-
-
 def flat_params(model: VMPO) -> th.Tensor:
     return th.cat([p.detach().flatten() for p in model.policy.parameters()])
 
@@ -52,7 +48,7 @@ def test_learn_returns_self_and_updates_the_model(policy, async_learner):
     assert model.num_timesteps >= 256
     assert model._n_updates > 0
     assert not th.equal(before, flat_params(model))
-    assert learner_threads() == []
+    assert worker_threads() == []
     obs = model.env.reset()
     actions, state = model.predict(obs, None, np.ones(4, dtype=bool))
     actions, state = model.predict(obs, state, np.zeros(4, dtype=bool), deterministic=True)
@@ -150,7 +146,7 @@ def test_callbacks_fire_on_every_env_step_and_can_stop_training():
     count = Count()
     model.learn(1000, callback=count)
     assert count.steps == 10 and model.num_timesteps == 40
-    assert learner_threads() == []
+    assert worker_threads() == []
 
 
 def test_logs_and_tensorboard_run_dir(tmp_path):
@@ -205,12 +201,6 @@ def test_env_id_builds_subprocess_envs_and_close_stops_them():
     assert multiprocessing.active_children() == []
 
 
-class BoxActions(gym.Wrapper):
-    def __init__(self, env):
-        super().__init__(env)
-        self.action_space = gym.spaces.Box(-1, 1, (2,))
-
-
 @pytest.mark.parametrize(
     "kwargs, name",
     [
@@ -251,20 +241,14 @@ def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
     model._learner._update = broken
     with pytest.raises(LearnerError, match="boom"):
         model.learn(10_000)
-    assert learner_threads() == []
+    assert worker_threads() == []
 
 
 def test_keyboard_interrupt_joins_the_learner():
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.num_timesteps > 100:
-                raise KeyboardInterrupt
-            return True
-
     model = make_model()
     with pytest.raises(KeyboardInterrupt):
-        model.learn(10_000, callback=Interrupt())
-    assert learner_threads() == []
+        model.learn(10_000, callback=Interrupt(after=150))
+    assert worker_threads() == []
 
 
 class CrashingEnv(gym.Wrapper):
@@ -288,5 +272,5 @@ def test_a_crashed_env_subprocess_stops_learn_and_leaves_no_process():
     model = VMPO("LstmPolicy", env, n_steps=4, batch_size=2, seed=0)
     with pytest.raises(RuntimeError, match="subprocess"):
         model.learn(10_000)
-    assert learner_threads() == []
+    assert worker_threads() == []
     assert multiprocessing.active_children() == []

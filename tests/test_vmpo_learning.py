@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from recall_env import RecallEnv
+from helpers import RecallEnv
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv

@@ -1,8 +1,11 @@
-"""A minimal memory task for fast learning tests: recall a cue after a delay."""
+"""Test helpers: a minimal memory task, an env with continuous actions, an interrupting callback."""
+
+import threading
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 
 
 class RecallEnv(gym.Env):
@@ -40,3 +43,29 @@ class RecallEnv(gym.Env):
             return self._obs(), float(success), True, False, {"is_success": success}
         self._t += 1
         return self._obs(), 0.0, False, False, {}
+
+
+class BoxActions(gym.Wrapper):
+    """The wrapped env with a continuous action space, which the algorithms must refuse."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.action_space = spaces.Box(-1, 1, (2,))
+
+
+class Interrupt(BaseCallback):
+    """Raises KeyboardInterrupt (as Ctrl-C would) once `after` env steps have passed."""
+
+    def __init__(self, after: int) -> None:
+        super().__init__()
+        self.after = after
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps > self.after:
+            raise KeyboardInterrupt
+        return True
+
+
+def worker_threads() -> list[threading.Thread]:
+    """The threads sb3-ald starts (learner, distill workers) that are still alive."""
+    return [t for t in threading.enumerate() if t.name.startswith("sb3-ald-")]
