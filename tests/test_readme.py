@@ -7,13 +7,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def readme_commands() -> list[str]:
-    return re.findall(r"```bash\n(.+?)\n```", (ROOT / "README.md").read_text())
+    """The README's install-and-run commands (its other shell blocks run things already installed)."""
+    blocks = re.findall(r"```bash\n(.+?)\n```", (ROOT / "README.md").read_text())
+    return [b for b in blocks if b.startswith("pip install")]
 
 
 def test_readme_has_an_install_and_run_and_a_test_command():
     commands = readme_commands()
     assert len(commands) == 2
     assert all(c.startswith("pip install torch==2.13.0 && pip install -e ") for c in commands)
+    assert "python -m sb3_ald" in commands[0]
 
 
 def test_ci_runs_exactly_the_readme_test_command():
@@ -25,3 +28,9 @@ def test_ci_runs_exactly_the_readme_test_command():
 def test_readme_pictures_exist():
     for picture in re.findall(r"\]\((envs/images/[^)]+\.png)\)", (ROOT / "README.md").read_text()):
         assert (ROOT / picture).is_file(), picture
+
+
+def test_readme_shows_the_committed_comparison_table():
+    table = (ROOT / "experiments" / "results" / "IMaze-9-v0" / "table.md").read_text()
+    readme = (ROOT / "README.md").read_text()
+    assert all(line in readme for line in table.splitlines())

@@ -1,4 +1,4 @@
-"""VMPO learns tasks that need memory: a quick recall task by default, I-Maze-9 in the slow suite."""
+"""VMPO and ALD learn tasks that need memory: a quick recall task by default, I-Maze-9 in the slow suite."""
 
 import numpy as np
 import pytest
@@ -8,6 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_ald  # noqa: F401
+from sb3_ald.ald import ALD
 from sb3_ald.vmpo import VMPO
 
 
@@ -56,4 +57,22 @@ def test_vmpo_solves_imaze9(policy, policy_kwargs, budget):
     model = VMPO(policy, env, seed=0, policy_kwargs=policy_kwargs, **SLOW_PRESET)
     stop = StopAtSuccess(0.9)
     model.learn(budget, callback=stop)
+    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+
+
+@pytest.mark.slow
+def test_ald_solves_imaze9_with_fewer_env_steps_than_the_lstm_needs():
+    """The LSTM baseline needs ~1.2M env steps here (experiments/results/IMaze-9-v0); ALD ~0.55M."""
+    env = make_vec_env("IMaze-9-v0", n_envs=32, seed=0, vec_env_cls=DummyVecEnv)
+    model = ALD(
+        "LstmPolicy",
+        env,
+        seed=0,
+        learner_policy_kwargs={"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
+        n_distill_workers=1,
+        target_dprl=2.0,
+        **SLOW_PRESET,
+    )
+    stop = StopAtSuccess(0.9)
+    model.learn(1_000_000, callback=stop)
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
