@@ -10,11 +10,10 @@ wall-clock to the success threshold, actor SPS and learner idle per method: the 
 table) and two figures: ``comparison.png`` (success against env steps and against wall-clock, mean
 and range over seeds) and ``seeds.png`` (one line per seed).
 
-Presets: ``paper`` is appendix A (30 actors in subprocesses, batch 64, lr 1e-4, LSTM 32/128, GTrXL
-d 256, 8 x 32 heads, memory 64, 2 or 4 layers, N_D 8). ``cpu`` is what two cores train in minutes:
-32 envs stepped in-process, batch 32, lr 1e-3, GTrXL d 64, 2 layers, 4 x 16 heads, memory 32,
-N_D 1 at DpRL 2 (seed 0 reached 0.9 success in 47 s at DpRL 2, 69 s at DpRL 4), one torch
-thread per op (threads contend on two cores otherwise).
+Presets: ``paper`` runs each method's ``experiments/<file>.yml`` (appendix A: 30 actors in subprocesses,
+batch 64, lr 1e-4, GTrXL d 256, N_D 8), ``cpu`` its ``<file>_cpu.yml``, what two cores train in minutes
+(32 envs stepped in-process, batch 32, lr 1e-3, GTrXL d 64, N_D 1 at DpRL 2: seed 0 reached 0.9 success in
+47 s at DpRL 2, 69 s at DpRL 4), with one torch thread per op (threads contend on two cores otherwise).
 """
 
 from __future__ import annotations
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -40,56 +40,29 @@ from envs.bench import machine
 from sb3_ald.ald import ALD
 from sb3_ald.vmpo import VMPO
 
-ALGOS = ("ald", "vmpo-lstm", "vmpo-gtrxl", "asymmetric")
 LABELS = {"ald": "ALD", "vmpo-lstm": "LSTM", "vmpo-gtrxl": "GTrXL", "asymmetric": "Asymm. AC"}
 
 
-def preset(name: str, env_id: str) -> dict[str, Any]:
-    """Sizes and hyperparameters of a preset for an env."""
-    if name == "cpu":
-        return {
-            "n_envs": 32,
-            "vec_env_cls": DummyVecEnv,
-            "algo": {"n_steps": 20, "batch_size": 32, "learning_rate": 1e-3, "target_update_interval": 10},
-            "lstm": {"lstm_hidden_size": 32 if env_id.startswith("IMaze") else 128},
-            "gtrxl": {"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
-            "ald": {"n_distill_workers": 1, "target_dprl": 2.0, "actor_update_interval": 10},
-            "torch_threads": 1,
-        }
-    return {
-        "n_envs": 30,
-        "vec_env_cls": SubprocVecEnv,
-        "algo": {"n_steps": 20, "batch_size": 64, "learning_rate": 1e-4, "target_update_interval": 10},
-        "lstm": {"lstm_hidden_size": 32 if env_id.startswith("IMaze") else 128},
-        "gtrxl": {
-            "d_model": 256,
-            "n_layers": 2 if env_id == "IMaze-9-v0" else 4,
-            "n_heads": 8,
-            "head_dim": 32,
-        },
-        "ald": {"n_distill_workers": 8, "target_dprl": 10.0, "actor_update_interval": 10},
-        "torch_threads": None,
-    }
+# Each method's hyperparameters come from its rl-zoo3 file: experiments/<file>.yml (paper) or <file>_cpu.yml.
+FILES = {
+    "ald": (ALD, "ald"),
+    "vmpo-lstm": (VMPO, "vmpo"),
+    "vmpo-gtrxl": (VMPO, "vmpo_gtrxl"),
+    "asymmetric": (VMPO, "asymmetric"),
+}
+ALGOS = tuple(FILES)
+EXPERIMENTS = Path(__file__).resolve().parent
 
 
-def build(algo: str, env: Any, cfg: dict[str, Any], seed: int) -> VMPO:
-    common = {"seed": seed, **cfg["algo"]}
-    if algo == "ald":
-        return ALD(
-            "LstmPolicy",
-            env,
-            policy_kwargs=cfg["lstm"],
-            learner_policy_kwargs=cfg["gtrxl"],
-            **common,
-            **cfg["ald"],
-        )
-    if algo == "vmpo-lstm":
-        return VMPO("LstmPolicy", env, policy_kwargs=cfg["lstm"], **common)
-    if algo == "vmpo-gtrxl":
-        return VMPO("GTrXLPolicy", env, policy_kwargs=cfg["gtrxl"], **common)
-    return VMPO(
-        "AsymmetricPolicy", env, policy_kwargs={**cfg["lstm"], "critic_kwargs": cfg["gtrxl"]}, **common
-    )
+def hyperparams(algo: str, preset: str, env_id: str) -> dict[str, Any]:
+    """The experiment file's entry for the env (what ``python -m sb3_ald.train -conf`` would use)."""
+    suffix = "_cpu" if preset == "cpu" else ""
+    return yaml.safe_load((EXPERIMENTS / f"{FILES[algo][1]}{suffix}.yml").read_text())[env_id]
+
+
+def build(algo: str, env: Any, params: dict[str, Any], seed: int) -> VMPO:
+    kwargs = {k: v for k, v in params.items() if k not in ("n_envs", "n_timesteps")}
+    return FILES[algo][0](env=env, seed=seed, **kwargs)
 
 
 class Curve(BaseCallback):
@@ -125,9 +98,14 @@ class Curve(BaseCallback):
         return self.reached is None or self.num_timesteps < self.reached[0] + self.patience
 
 
-def run(algo: str, seed: int, args: argparse.Namespace, cfg: dict[str, Any]) -> dict[str, Any]:
-    env = make_vec_env(args.env, n_envs=cfg["n_envs"], seed=seed, vec_env_cls=cfg["vec_env_cls"])
-    model = build(algo, env, cfg, seed)
+def run(algo: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    params = hyperparams(algo, args.preset, args.env)
+    if algo == "ald" and args.target_dprl is not None:
+        params["target_dprl"] = args.target_dprl
+    # In-process envs for the CPU preset: these envs take microseconds, subprocess pipes far more.
+    vec_env_cls = DummyVecEnv if args.preset == "cpu" else SubprocVecEnv
+    env = make_vec_env(args.env, n_envs=params["n_envs"], seed=seed, vec_env_cls=vec_env_cls)
+    model = build(algo, env, params, seed)
     curve = Curve(f"{algo} seed {seed}", args.threshold, args.patience)
     began = time.perf_counter()
     try:
@@ -248,18 +226,16 @@ def main(argv: list[str] | None = None) -> None:
     args.out = args.out or Path("experiments/results") / args.env
     args.out.mkdir(parents=True, exist_ok=True)
     args.seed_list = list(range(args.seeds))
-    cfg = preset(args.preset, args.env)
-    if args.target_dprl is not None:
-        cfg["ald"]["target_dprl"] = args.target_dprl
-    if cfg["torch_threads"]:
-        th.set_num_threads(cfg["torch_threads"])
+    if args.preset == "cpu":
+        th.set_num_threads(1)  # two cores: intra-op threads only contend with the worker threads
 
-    results = [run(algo, seed, args, cfg) for algo in args.algos for seed in args.seed_list]
+    results = [run(algo, seed, args) for algo in args.algos for seed in args.seed_list]
     summary = {
         "date": date.today().isoformat(),
         "machine": machine(),
         "command": "python experiments/reproduce.py " + " ".join(argv),
-        "preset": {k: (v.__name__ if isinstance(v, type) else v) for k, v in cfg.items()},
+        "preset": args.preset,
+        "hyperparams": {algo: hyperparams(algo, args.preset, args.env) for algo in args.algos},
         "threshold": args.threshold,
         "runs": results,
     }

@@ -1,9 +1,15 @@
-"""`python -m sb3_ald.bench actor`: env steps per second of one actor at batch size 1.
+"""`python -m sb3_ald.bench {actor,learner,distill,envs,all}`: the system's performance figures.
 
-One env, one torch thread, ``predict`` + ``env.step`` in a loop, as each of the paper's actor
-processes runs. Every predictor is timed for the same wall time in each round, rounds rotate the
-order, and the medians (and their ratios) are reported, so figures taken side by side in one run
-on a noisy shared machine stay comparable.
+- ``actor``: env steps per second of one actor at batch size 1 (one env, one torch thread,
+  ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy and
+  for sb3-contrib's RecurrentPPO;
+- ``learner``: agent steps per second of the learner runner (inference) and of a learner update
+  (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size;
+- ``distill``: agent steps distilled per second by N_D threads on the shared actor;
+- ``envs``: raw env steps per second.
+
+Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
+(and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
 """
 
 from __future__ import annotations
@@ -92,33 +98,129 @@ def bench_actors(env_id: str, seconds: float, rounds: int) -> dict[str, Any]:
     }
 
 
+def _timed_rate(work: Callable[[], int], seconds: float) -> float:
+    """Items per second of repeated `work()` calls (each returns its item count) over `seconds`."""
+    work()
+    items, began = 0, time.perf_counter()
+    while time.perf_counter() - began < seconds:
+        items += work()
+    return items / (time.perf_counter() - began)
+
+
+LEARNERS = {
+    "GTrXL d 256, 2 layers (paper, I-Maze 9)": {"n_layers": 2},
+    "GTrXL d 256, 4 layers (paper, I-Maze 15, Meta-Fetch)": {"n_layers": 4},
+    "GTrXL d 64, 2 layers (CPU preset)": {
+        "d_model": 64,
+        "n_layers": 2,
+        "n_heads": 4,
+        "head_dim": 16,
+        "mem_len": 32,
+    },
+}
+
+
+def bench_learner(
+    env_id: str, seconds: float, rounds: int, batch_size: int = 64, n_steps: int = 20
+) -> dict[str, Any]:
+    env = gym.make(env_id)
+    runs: dict[str, list[float]] = {}
+    for name, kwargs in LEARNERS.items():
+        policy = GTrXLPolicy(env.observation_space, env.action_space, lambda _: 1e-4, **kwargs)
+        obs = th.rand(n_steps + 1, batch_size, *env.observation_space.shape)
+        starts = (th.rand(n_steps + 1, batch_size) < 0.02).float()
+        memory = policy.initial_state(batch_size)
+
+        def infer(
+            policy: GTrXLPolicy = policy, obs: th.Tensor = obs, starts: th.Tensor = starts, memory=memory
+        ) -> int:
+            with th.no_grad():
+                policy.forward_sequence(obs[:n_steps], starts[:n_steps], memory)
+            return n_steps * batch_size
+
+        def train(
+            policy: GTrXLPolicy = policy, obs: th.Tensor = obs, starts: th.Tensor = starts, memory=memory
+        ) -> int:
+            out = policy.forward_sequence(obs, starts, memory)
+            policy.optimizer.zero_grad()
+            (out.logits.logsumexp(-1).mean() + out.values.pow(2).mean()).backward()
+            policy.optimizer.step()
+            return n_steps * batch_size
+
+        for kind, work in (("runner inference", infer), ("learner update", train)):
+            runs[f"{name}: {kind}"] = [_timed_rate(work, seconds) for _ in range(rounds)]
+    return {"median_sps": {k: statistics.median(v) for k, v in runs.items()}, "runs_sps": runs}
+
+
+def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: int = 64) -> dict[str, Any]:
+    from sb3_ald.ald import ALD
+
+    rates = {}
+    for n_workers in workers:
+        env = gym.make(env_id)
+        model = ALD(
+            "LstmPolicy",
+            env,
+            n_distill_workers=n_workers,
+            batch_size=batch_size,
+            n_steps=20,
+            seed=0,
+            learner_policy_kwargs=LEARNERS["GTrXL d 64, 2 layers (CPU preset)"],
+            target_dprl=None,
+        )
+        model.learn(batch_size * 20 * 2)  # fills the replay with real trajectories and runner targets
+        distiller = model._distiller
+        before, began = distiller.work.total_items, time.perf_counter()
+        distiller.start()
+        time.sleep(seconds)
+        distiller.stop()
+        rates[f"N_D = {n_workers}"] = (distiller.work.total_items - before) / (time.perf_counter() - began)
+        model.close()
+    return {"median_sps": rates}
+
+
+def bench_envs(steps: int, rounds: int) -> dict[str, Any]:
+    from envs import ENV_IDS
+    from envs.bench import steps_per_second
+
+    runs = {env_id: [steps_per_second(env_id, steps, seed) for seed in range(rounds)] for env_id in ENV_IDS}
+    return {"median_sps": {k: statistics.median(v) for k, v in runs.items()}, "runs_sps": runs}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    sub = parser.add_subparsers(dest="what", required=True)
-    actor = sub.add_parser("actor", help="batch-1 actor SPS per policy, with sb3-contrib's RecurrentPPO")
-    actor.add_argument("--env", default="IMaze-9-v0")
-    actor.add_argument("--seconds", type=float, default=2.0, help="wall time per predictor per round")
-    actor.add_argument("--rounds", type=int, default=5)
-    actor.add_argument("--out", type=Path, help="write the figures as JSON here")
+    parser.add_argument("what", choices=("actor", "learner", "distill", "envs", "all"))
+    parser.add_argument("--env", default="IMaze-9-v0")
+    parser.add_argument("--seconds", type=float, default=2.0, help="wall time per candidate per round")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8], help="N_D values for distill")
+    parser.add_argument("--env-steps", type=int, default=200_000, help="steps per run for envs")
+    parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     args = parser.parse_args(argv)
 
-    result = bench_actors(args.env, args.seconds, args.rounds)
-    print(f"Actor env steps/s at batch 1 on {args.env} (median of {args.rounds} rounds, 1 torch thread)")
-    for name, sps in result["median_sps"].items():
-        print(f"  {name:45s} {sps:>10,.0f}")
-    for name, ratio in result["ratios"].items():
-        print(f"  {name:45s} {ratio:>10.1f}x")
+    th.set_num_threads(1)
+    benches = {
+        "actor": lambda: bench_actors(args.env, args.seconds, args.rounds),
+        "learner": lambda: bench_learner(args.env, args.seconds, args.rounds),
+        "distill": lambda: bench_distill(args.env, args.seconds * args.rounds, args.workers),
+        "envs": lambda: bench_envs(args.env_steps, args.rounds),
+    }
+    chosen = list(benches) if args.what == "all" else [args.what]
+    results = {}
+    for name in chosen:
+        results[name] = benches[name]()
+        unit = {"actor": "env steps/s", "learner": "agent steps/s", "distill": "agent steps/s"}.get(
+            name, "steps/s"
+        )
+        print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {args.env})")
+        for key, sps in results[name]["median_sps"].items():
+            print(f"  {key:60s} {sps:>12,.0f}")
+        for key, ratio in results[name].get("ratios", {}).items():
+            print(f"  {key:60s} {ratio:>11.1f}x")
     if args.out:
-        report = {
-            "date": date.today().isoformat(),
-            "machine": machine(),
-            "command": "actor",
-            **vars(args),
-            **result,
-        }
-        report["out"] = str(args.out)
+        report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), **results}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
         print(f"wrote {args.out}")

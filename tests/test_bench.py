@@ -27,7 +27,7 @@ def test_actor_sps_counts_env_steps():
 def test_actor_bench_writes_its_table(tmp_path, capsys):
     out = tmp_path / "actor.json"
     main(["actor", "--seconds", "0.05", "--rounds", "1", "--out", str(out)])
-    report = json.loads(out.read_text())
+    report = json.loads(out.read_text())["actor"]
     assert set(report["median_sps"]) == {
         "LstmPolicy (32)",
         "GTrXLPolicy (2 layers)",
@@ -35,8 +35,20 @@ def test_actor_bench_writes_its_table(tmp_path, capsys):
         "sb3-contrib RecurrentPPO MlpLstmPolicy (32)",
     }
     assert all(v > 0 for v in report["median_sps"].values())
-    assert report["machine"] and report["date"]
+    assert json.loads(out.read_text())["machine"]
     assert "LstmPolicy / RecurrentPPO" in capsys.readouterr().out
+
+
+def test_learner_distill_and_env_benches_report_positive_rates(tmp_path):
+    out = tmp_path / "all.json"
+    main(["learner", "--seconds", "0.05", "--rounds", "1", "--out", str(out)])
+    learner = json.loads(out.read_text())["learner"]["median_sps"]
+    assert len(learner) == 6 and all(v > 0 for v in learner.values())
+    main(["distill", "--seconds", "0.2", "--rounds", "1", "--workers", "1", "2", "--out", str(out)])
+    distill = json.loads(out.read_text())["distill"]["median_sps"]
+    assert set(distill) == {"N_D = 1", "N_D = 2"} and all(v > 0 for v in distill.values())
+    main(["envs", "--env-steps", "2000", "--rounds", "1", "--out", str(out)])
+    assert len(json.loads(out.read_text())["envs"]["median_sps"]) == 4
 
 
 def test_env_bench_writes_its_table(tmp_path):

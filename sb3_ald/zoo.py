@@ -1,0 +1,43 @@
+"""rl-zoo3's trainer, enjoy and video recorder, with ``ald`` and ``vmpo`` in its algorithm table.
+
+rl-zoo3 cannot register an algorithm through ``--gym-packages``, so these entry points add ours to
+its table before handing over to it. Without ``-conf``, ``--algo ald`` / ``--algo vmpo`` read the
+paper's settings from ``experiments/<algo>.yml`` when the repository is at hand.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import rl_zoo3.utils
+
+import sb3_ald  # noqa: F401  (registers the environments)
+from sb3_ald.ald import ALD
+from sb3_ald.vmpo import VMPO
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def register_algorithms() -> None:
+    rl_zoo3.utils.ALGOS.update(ald=ALD, vmpo=VMPO)
+
+
+def _with_default_config(argv: list[str]) -> list[str]:
+    if any(a in ("-conf", "--conf-file") for a in argv) or "--algo" not in argv:
+        return argv
+    algo = argv[argv.index("--algo") + 1] if argv.index("--algo") + 1 < len(argv) else ""
+    config = EXPERIMENTS / f"{algo}.yml"
+    return [*argv, "-conf", str(config)] if algo in ("ald", "vmpo") and config.is_file() else argv
+
+
+def run(entry: Callable[[], None], argv: list[str] | None = None, default_config: bool = False) -> None:
+    """Run an rl-zoo3 command line entry point with our algorithms registered."""
+    register_algorithms()
+    argv = sys.argv[1:] if argv is None else argv
+    saved, sys.argv = sys.argv, [sys.argv[0], *(_with_default_config(argv) if default_config else argv)]
+    try:
+        entry()
+    finally:
+        sys.argv = saved

@@ -1,0 +1,60 @@
+"""Every entry of every experiment file builds the model it describes, with the settings it claims."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import envs
+from sb3_ald.ald import ALD
+from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
+from sb3_ald.vmpo import VMPO
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+FILES = {
+    "ald": (ALD, LstmPolicy),
+    "vmpo": (VMPO, LstmPolicy),
+    "vmpo_gtrxl": (VMPO, GTrXLPolicy),
+    "asymmetric": (VMPO, AsymmetricPolicy),
+}
+NOT_ALGORITHM_ARGS = ("n_envs", "n_timesteps")
+
+
+def entries():
+    for name in FILES:
+        for preset in ("", "_cpu"):
+            config = yaml.safe_load((EXPERIMENTS / f"{name}{preset}.yml").read_text())
+            assert set(config) == set(envs.ENV_IDS), f"{name}{preset}.yml must cover every env"
+            for env_id, hyperparams in config.items():
+                yield pytest.param(name, preset, env_id, hyperparams, id=f"{name}{preset}-{env_id}")
+
+
+@pytest.mark.parametrize("name, preset, env_id, hyperparams", entries())
+def test_entry_builds_its_model(name, preset, env_id, hyperparams):
+    algo_class, policy_class = FILES[name]
+    kwargs = {k: v for k, v in hyperparams.items() if k not in NOT_ALGORITHM_ARGS}
+    model = algo_class(env=make_vec_env(env_id, n_envs=1, vec_env_cls=DummyVecEnv), **kwargs)
+    assert type(model.policy) is policy_class
+    paper = preset == ""
+    assert hyperparams["n_envs"] == (30 if paper else 32)
+    assert model.batch_size == (64 if paper else 32) and model.n_steps == 20
+    assert model.learning_rate == (1e-4 if paper else 1e-3) and model.gamma == 0.99
+    lstm = getattr(model.policy, "lstm_hidden_size", None)
+    assert lstm in (None, 32 if env_id.startswith("IMaze") else 128)
+    transformer = model.learner.gtrxl if name == "ald" else getattr(model.policy, "gtrxl", None)
+    transformer = transformer or getattr(model.policy, "critic", None)
+    if transformer is not None:
+        expected_layers = (2 if env_id == "IMaze-9-v0" else 4) if paper else 2
+        assert transformer.d_model == (256 if paper else 64) and transformer.n_layers == expected_layers
+        assert transformer.n_heads == (8 if paper else 4) and transformer.mem_len == (64 if paper else 32)
+    if name == "ald":
+        assert model.n_distill_workers == (8 if paper else 1)
+        assert model.distill_policy_coef == 1.0 and model.distill_value_coef in (0.0, 0.1, 1.0)
+
+
+def test_each_file_says_which_preset_it_is():
+    for path in EXPERIMENTS.glob("*.yml"):
+        header = path.read_text().split("\n\n")[0]
+        assert ("PAPER preset" in header) != ("CPU preset" in header), path.name

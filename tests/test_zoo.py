@@ -1,0 +1,149 @@
+"""python -m sb3_ald.train / enjoy / record_video: rl-zoo3's commands, with ALD and VMPO."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def zoo(module: str, *args: str, cwd: Path) -> str:
+    result = subprocess.run(
+        [sys.executable, "-m", f"sb3_ald.{module}", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    return result.stdout
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """An ALD run of rl-zoo3's train with the CPU preset, 4 envs, evaluations and checkpoints."""
+    logs = tmp_path_factory.mktemp("logs")
+    conf = str(ROOT / "experiments" / "ald_cpu.yml")
+    args = [
+        "--algo",
+        "ald",
+        "--env",
+        "IMaze-9-v0",
+        "-conf",
+        conf,
+        "-n",
+        "3000",
+        "-f",
+        str(logs),
+        "--seed",
+        "1",
+    ]
+    zoo(
+        "train",
+        *args,
+        "--eval-freq",
+        "1000",
+        "--save-freq",
+        "1000",
+        "-tb",
+        str(logs / "tb"),
+        "-P",
+        "-params",
+        "n_envs:4",
+        "batch_size:4",
+        cwd=logs,
+    )
+    return logs
+
+
+def test_train_writes_rl_zoo3_outputs(trained):
+    run = trained / "ald" / "IMaze-9-v0_1"
+    assert (run / "IMaze-9-v0.zip").is_file() and (run / "best_model.zip").is_file()
+    assert list(run.glob("rl_model_*_steps.zip")) and (run / "evaluations.npz").is_file()
+    assert (run / "IMaze-9-v0" / "config.yml").is_file()
+    assert list((trained / "tb").glob("IMaze-9-v0*/ALD_1"))
+
+
+def test_enjoy_runs_the_trained_actor(trained):
+    out = zoo(
+        "enjoy",
+        "--algo",
+        "ald",
+        "--env",
+        "IMaze-9-v0",
+        "-f",
+        str(trained),
+        "--no-render",
+        "-n",
+        "300",
+        cwd=trained,
+    )
+    assert "Episode Length" in out or "Mean episode length" in out
+
+
+def test_continue_training_from_a_saved_model(trained):
+    model = trained / "ald" / "IMaze-9-v0_1" / "IMaze-9-v0.zip"
+    zoo(
+        "train",
+        "--algo",
+        "ald",
+        "--env",
+        "IMaze-9-v0",
+        "-conf",
+        str(ROOT / "experiments" / "ald_cpu.yml"),
+        "-i",
+        str(model),
+        "-n",
+        "1000",
+        "-f",
+        str(trained),
+        "-params",
+        "n_envs:4",
+        "batch_size:4",
+        cwd=trained,
+    )
+    assert (trained / "ald" / "IMaze-9-v0_2" / "IMaze-9-v0.zip").is_file()
+
+
+def test_record_video(trained):
+    zoo(
+        "record_video",
+        "--algo",
+        "ald",
+        "--env",
+        "IMaze-9-v0",
+        "-f",
+        str(trained),
+        "-n",
+        "50",
+        "-o",
+        str(trained / "videos"),
+        cwd=trained,
+    )
+    assert list((trained / "videos").glob("*.mp4"))
+
+
+def test_vmpo_baseline_in_subprocess_envs(tmp_path):
+    conf = str(ROOT / "experiments" / "vmpo_gtrxl_cpu.yml")
+    zoo(
+        "train",
+        "--algo",
+        "vmpo",
+        "--env",
+        "IMaze-9-v0",
+        "-conf",
+        conf,
+        "-n",
+        "600",
+        "-f",
+        str(tmp_path),
+        "--vec-env",
+        "subproc",
+        "-params",
+        "n_envs:2",
+        "batch_size:2",
+        cwd=tmp_path,
+    )
+    assert (tmp_path / "vmpo" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
