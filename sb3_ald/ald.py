@@ -251,14 +251,11 @@ class ALD(VMPO):
 def _learner_class(
     learner_policy: str | type, aliases: dict[str, type[BasePolicy]]
 ) -> type[RecurrentSequencePolicy]:
-    if isinstance(learner_policy, str):
-        if learner_policy not in aliases:
-            raise ValueError(
-                f"learner_policy must be one of {sorted(aliases)} or a policy class, got {learner_policy!r}"
-            )
-        return aliases[learner_policy]  # type: ignore[return-value]
-    if not (isinstance(learner_policy, type) and issubclass(learner_policy, RecurrentSequencePolicy)):
+    learners = sorted(name for name, cls in aliases.items() if getattr(cls, "is_learner", False))
+    cls = aliases.get(learner_policy) if isinstance(learner_policy, str) else learner_policy
+    if not (isinstance(cls, type) and issubclass(cls, RecurrentSequencePolicy) and cls.is_learner):
         raise ValueError(
-            f"learner_policy must be a recurrent sb3_ald policy (e.g. GTrXLPolicy), got {learner_policy!r}"
+            f"learner_policy must be a learner: one of {learners} or a RecurrentSequencePolicy subclass with "
+            f"is_learner = True, got {learner_policy!r}"
         )
-    return learner_policy
+    return cls

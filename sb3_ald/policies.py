@@ -16,7 +16,7 @@ saved policy loads for any number of envs.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -111,6 +111,9 @@ class RecurrentSequencePolicy(BasePolicy):
     :param lr_schedule: learning rate schedule (SB3's convention; the first value sets the optimizer).
     :param popart_decay: step size of the PopArt statistics of the value head.
     """
+
+    #: Whether ALD may use the policy as its learner (the model that is trained and never acts).
+    is_learner: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -340,6 +343,8 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     :param gate_bias: update-gate bias (the paper: 2).
     :param mlp_dim: hidden width of each layer's MLP (default ``d_model``).
     """
+
+    is_learner = True
 
     def __init__(
         self,

@@ -142,10 +142,12 @@ class VMPO(OnPolicyAlgorithm):
             raise ValueError(f"top_fraction must be in (0, 1], got {top_fraction!r}")
         if max_grad_norm is not None:
             _positive("max_grad_norm", max_grad_norm)
-        if env is not None:
-            _check_action_space(
-                gym.make(env).action_space if isinstance(env, str) else env.action_space, self
-            )
+        if isinstance(env, str):
+            probe = gym.make(env)
+            _check_action_space(probe.action_space, self)
+            probe.close()
+        elif env is not None:
+            _check_action_space(env.action_space, self)
         if isinstance(env, str):
             # The spec, not the id: subprocesses need not have imported whatever registered the id.
             spec = gym.spec(env)

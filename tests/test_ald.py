@@ -303,6 +303,7 @@ def test_keyboard_interrupt_and_close_leave_nothing_running():
     [
         ({"learner_policy": "MlpPolicy"}, "learner_policy"),
         ({"learner_policy": th.nn.Linear}, "learner_policy"),
+        ({"learner_policy": "LstmPolicy"}, "learner_policy"),  # the actor's model, not a learner
         ({"n_distill_workers": -1}, "n_distill_workers"),
         ({"replay_size": 2}, "replay_size"),
         ({"distill_policy_coef": -1.0}, "distill_policy_coef"),
