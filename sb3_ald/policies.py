@@ -270,9 +270,12 @@ class LstmPolicy(RecurrentSequencePolicy):
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def _build(self) -> None:
+        self._build_actor()
+        self.value_net = PopArt(self.lstm_hidden_size, decay=self.popart_decay)
+
+    def _build_actor(self) -> None:
         self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
         self.action_net = nn.Linear(self.lstm_hidden_size, self.n_actions)
-        self.value_net = PopArt(self.lstm_hidden_size, decay=self.popart_decay)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "lstm_hidden_size": self.lstm_hidden_size}
@@ -423,8 +426,7 @@ class AsymmetricPolicy(LstmPolicy):
         )
 
     def _build(self) -> None:
-        self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
-        self.action_net = nn.Linear(self.lstm_hidden_size, self.n_actions)
+        self._build_actor()
         self.critic = GTrXL(self.features_dim, **self.critic_kwargs)
         self.value_net = PopArt(self.critic.d_model, decay=self.popart_decay)
 
