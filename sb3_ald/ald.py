@@ -35,8 +35,8 @@ class ALD(VMPO):
     :param policy: the actor ("LstmPolicy" by default in the paper; any recurrent policy alias or class).
     :param learner_policy: the learner ("GTrXLPolicy").
     :param learner_policy_kwargs: the learner's constructor arguments (``d_model``, ``n_layers``, ...).
-    :param n_distill_workers: N_D, distill threads (0: the learner's thread distills nothing and the
-        actor stays as initialised, except in synchronous mode, which always distills inline).
+    :param n_distill_workers: N_D, distill threads; with 0 the learner's thread distills inline after
+        each update, up to the DpRL (as synchronous mode does).
     :param replay_size: trajectories the distillation replay keeps (FIFO).
     :param distill_batch_size: trajectories per distill step (default: ``batch_size``).
     :param distill_policy_coef: alpha_pi, weight of KL(pi_A || pi_L).
@@ -210,13 +210,14 @@ class ALD(VMPO):
         return self.target_dprl is None or self._dprl() < self.target_dprl
 
     def _after_learner_update(self) -> None:
-        """Synchronous: distill inline up to the DpRL. Asynchronous: wait while the workers are behind."""
-        if not self.async_learner:
+        """Without distill threads (synchronous, or N_D = 0), distill inline up to the DpRL; with them,
+        wait while they are behind."""
+        if not self.async_learner or self.n_distill_workers == 0:
             target = _SYNC_DPRL if self.target_dprl is None else self.target_dprl
             while self._dprl() < target and self._distiller.step():
                 pass
             return
-        if self.target_dprl is None or self.n_distill_workers == 0:
+        if self.target_dprl is None:
             return
         while (
             self._dprl() < self.target_dprl and not self._learner.stopping and self._distiller.error is None

@@ -123,6 +123,15 @@ def test_synchronous_dprl_and_determinism():
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
 
 
+def test_without_distill_threads_the_learner_thread_distills_inline():
+    model = make_ald(n_distill_workers=0, target_dprl=3.0)
+    actor = params(model.policy)
+    model.learn(1024)
+    assert model._distiller.steps > 0 and model._dprl() >= 3.0
+    assert not th.equal(actor, params(model.policy))
+    assert worker_threads() == []
+
+
 def test_async_target_dprl_is_held():
     model = make_ald(target_dprl=2.0, n_distill_workers=2)
     model.learn(2048)
