@@ -60,7 +60,8 @@ class PopArt(nn.Module):
         self.eps = eps
         self.register_buffer("mu", th.zeros(()))
         self.register_buffer("nu", th.ones(()))
-        self.register_buffer("count", th.zeros((), dtype=th.long))
+        # a float, like every other entry of the state dict (SB3's tools randomise or average them)
+        self.register_buffer("count", th.zeros(()))
 
     @property
     def mean(self) -> th.Tensor:

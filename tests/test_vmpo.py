@@ -115,6 +115,10 @@ def test_get_and_set_parameters():
         th.testing.assert_close(value, model.policy.state_dict()[key])
     with pytest.raises(ValueError):
         model.set_parameters({"policy": params["policy"]}, exact_match=True)
+    # as SB3's own test does: every state-dict entry can be randomised and set back
+    random = {k: v if "optim" in k else {n: th.rand_like(t) for n, t in v.items()} for k, v in params.items()}
+    model.set_parameters(random, exact_match=True)
+    th.testing.assert_close(model.policy.value_net.count, random["policy"]["value_net.count"])
 
 
 def test_evaluate_policy_and_callbacks_while_the_learner_thread_runs(tmp_path):
