@@ -31,7 +31,7 @@ def entries():
                 yield pytest.param(name, preset, env_id, hyperparams, id=f"{name}{preset}-{env_id}")
 
 
-@pytest.mark.parametrize("name, preset, env_id, hyperparams", entries())
+@pytest.mark.parametrize("name, preset, env_id, hyperparams", list(entries()))
 def test_entry_builds_its_model(name, preset, env_id, hyperparams):
     algo_class, policy_class = FILES[name]
     kwargs = {k: v for k, v in hyperparams.items() if k not in NOT_ALGORITHM_ARGS}
