@@ -138,15 +138,10 @@ class ALD(VMPO):
         names, others = super()._get_torch_save_params()
         return [*names, "learner", "learner.optimizer"], others
 
-    def set_parameters(
-        self,
-        load_path_or_dict: str | dict[str, Any],
-        exact_match: bool = True,
-        device: th.device | str = "auto",
-    ) -> None:
-        super().set_parameters(load_path_or_dict, exact_match, device)
+    def _publish_loaded(self) -> None:
+        """The learner's target from the learner, the acting copy from the actor."""
+        self._publish_target()
         self._offer_actor()
-        self._refresh_acting_policy()
 
     def learn(self, total_timesteps: int, *args: Any, tb_log_name: str = "ALD", **kwargs: Any) -> ALD:
         """VMPO's loop with the distill workers alongside; TensorBoard runs are named ``ALD_<n>``."""

@@ -252,8 +252,12 @@ class VMPO(OnPolicyAlgorithm):
     ) -> None:
         with self._params_lock:
             super().set_parameters(load_path_or_dict, exact_match, device)
-        self._publish_target()
+        self._publish_loaded()
         self._refresh_acting_policy()
+
+    def _publish_loaded(self) -> None:
+        """Refresh the copies from freshly set parameters; in VMPO the target is also the acting copy."""
+        self._publish_target()
 
     def get_parameters(self) -> dict[str, dict]:
         with self._params_lock:
