@@ -369,8 +369,10 @@ class VMPO(OnPolicyAlgorithm):
             began = time.perf_counter()
             observations[t] = th.as_tensor(self._last_obs)
             episode_starts[t] = th.as_tensor(self._last_episode_starts)
+            # no state to reset on most steps: skip the masking then
+            starts = episode_starts[t] if self._last_episode_starts.any() else None
             with th.no_grad():
-                logits[t], state = policy.act(observations[t], episode_starts[t], state)
+                logits[t], state = policy.act(observations[t], starts, state)
                 actions[t] = sample_actions(logits[t])
             try:
                 new_obs, rewards, dones, infos = env.step(actions[t].cpu().numpy())
@@ -381,10 +383,11 @@ class VMPO(OnPolicyAlgorithm):
             acting_s += time.perf_counter() - began
             reward_buf[t] = th.as_tensor(rewards)
             done_buf[t] = dones
-            truncation_buf[t] = [
-                done and info.get("TimeLimit.truncated", False)
-                for done, info in zip(dones, infos, strict=True)
-            ]
+            if dones.any():
+                truncation_buf[t] = [
+                    done and info.get("TimeLimit.truncated", False)
+                    for done, info in zip(dones, infos, strict=True)
+                ]
             if truncation_buf[t].any():
                 truncation_values[t] = self._truncation_values(infos, truncation_buf[t], state, n_envs)
 
