@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+ALD_ON_IMAZE = ["--algo", "ald", "--env", "IMaze-9-v0"]
+ALD_CPU = ["-conf", str(ROOT / "experiments" / "ald_cpu.yml")]
+FOUR_ENVS = ["-params", "n_envs:4", "batch_size:4"]
 
 
 def zoo(module: str, *args: str, cwd: Path) -> str:
@@ -25,34 +28,13 @@ def zoo(module: str, *args: str, cwd: Path) -> str:
 def trained(tmp_path_factory):
     """An ALD run of rl-zoo3's train with the CPU preset, 4 envs, evaluations and checkpoints."""
     logs = tmp_path_factory.mktemp("logs")
-    conf = str(ROOT / "experiments" / "ald_cpu.yml")
-    args = [
-        "--algo",
-        "ald",
-        "--env",
-        "IMaze-9-v0",
-        "-conf",
-        conf,
-        "-n",
-        "3000",
-        "-f",
-        str(logs),
-        "--seed",
-        "1",
-    ]
     zoo(
         "train",
-        *args,
-        "--eval-freq",
-        "1000",
-        "--save-freq",
-        "1000",
-        "-tb",
-        str(logs / "tb"),
-        "-P",
-        "-params",
-        "n_envs:4",
-        "batch_size:4",
+        *ALD_ON_IMAZE,
+        *ALD_CPU,
+        *"-n 3000 --seed 1 --eval-freq 1000 --save-freq 1000 -P".split(),
+        *["-f", str(logs), "-tb", str(logs / "tb")],
+        *FOUR_ENVS,
         cwd=logs,
     )
     return logs
@@ -67,19 +49,7 @@ def test_train_writes_rl_zoo3_outputs(trained):
 
 
 def test_enjoy_runs_the_trained_actor(trained):
-    out = zoo(
-        "enjoy",
-        "--algo",
-        "ald",
-        "--env",
-        "IMaze-9-v0",
-        "-f",
-        str(trained),
-        "--no-render",
-        "-n",
-        "300",
-        cwd=trained,
-    )
+    out = zoo("enjoy", *ALD_ON_IMAZE, "-f", str(trained), "--no-render", "-n", "300", cwd=trained)
     assert "Episode Length" in out or "Mean episode length" in out
 
 
@@ -87,21 +57,15 @@ def test_continue_training_from_a_saved_model(trained):
     model = trained / "ald" / "IMaze-9-v0_1" / "IMaze-9-v0.zip"
     zoo(
         "train",
-        "--algo",
-        "ald",
-        "--env",
-        "IMaze-9-v0",
-        "-conf",
-        str(ROOT / "experiments" / "ald_cpu.yml"),
+        *ALD_ON_IMAZE,
+        *ALD_CPU,
         "-i",
         str(model),
         "-n",
         "1000",
         "-f",
         str(trained),
-        "-params",
-        "n_envs:4",
-        "batch_size:4",
+        *FOUR_ENVS,
         cwd=trained,
     )
     assert (trained / "ald" / "IMaze-9-v0_2" / "IMaze-9-v0.zip").is_file()
@@ -110,10 +74,7 @@ def test_continue_training_from_a_saved_model(trained):
 def test_record_video(trained):
     zoo(
         "record_video",
-        "--algo",
-        "ald",
-        "--env",
-        "IMaze-9-v0",
+        *ALD_ON_IMAZE,
         "-f",
         str(trained),
         "-n",
@@ -127,23 +88,6 @@ def test_record_video(trained):
 
 def test_vmpo_baseline_in_subprocess_envs(tmp_path):
     conf = str(ROOT / "experiments" / "vmpo_gtrxl_cpu.yml")
-    zoo(
-        "train",
-        "--algo",
-        "vmpo",
-        "--env",
-        "IMaze-9-v0",
-        "-conf",
-        conf,
-        "-n",
-        "600",
-        "-f",
-        str(tmp_path),
-        "--vec-env",
-        "subproc",
-        "-params",
-        "n_envs:2",
-        "batch_size:2",
-        cwd=tmp_path,
-    )
+    args = ["--algo", "vmpo", "--env", "IMaze-9-v0", "-conf", conf, "-n", "600", "-f", str(tmp_path)]
+    zoo("train", *args, "--vec-env", "subproc", "-params", "n_envs:2", "batch_size:2", cwd=tmp_path)
     assert (tmp_path / "vmpo" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
