@@ -58,3 +58,25 @@ class Throughput:
             seconds, items, wall = self._seconds, self._items, max(now - self._since, 1e-9)
             self._seconds, self._items, self._since = 0.0, 0, now
         return items / max(seconds, 1e-9), items / wall, min(seconds / wall, 1.0)
+
+
+class ActorRates:
+    """Env steps per second of each actor's own time since the last `pop`: their mean and their sum.
+
+    Used by the main thread only, as trajectories arrive.
+    """
+
+    def __init__(self) -> None:
+        self._steps: dict[int, int] = defaultdict(int)
+        self._seconds: dict[int, float] = defaultdict(float)
+
+    def add(self, actor_id: int, seconds: float, steps: int) -> None:
+        self._steps[actor_id] += steps
+        self._seconds[actor_id] += seconds
+
+    def pop(self) -> tuple[float, float]:
+        """(mean, sum) over the actors heard from of their env steps per second."""
+        rates = [self._steps[a] / max(self._seconds[a], 1e-9) for a in self._steps]
+        self._steps.clear()
+        self._seconds.clear()
+        return (sum(rates) / len(rates), sum(rates)) if rates else (0.0, 0.0)

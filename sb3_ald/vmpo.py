@@ -6,11 +6,17 @@
 bounded queue so acting and learning overlap. The acting copy is V-MPO's target network: it is
 refreshed from the online model every ``target_update_interval`` updates, by swapping in a whole
 state dict between two rollouts. ALD subclasses this class and reuses its loop.
+
+With ``actors="processes"`` or ``"ray"`` an actor pool produces the trajectories instead: one actor
+process per env, each at batch 1 with its own copy of the acting model (the paper's setup), and
+the main process turns what arrives into the same trajectory batches, firing the callbacks once
+per env step.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import threading
 import time
 from typing import Any, ClassVar, TypeVar
@@ -22,12 +28,15 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from torch import nn
 
+from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
+from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool, ProcessActorPool
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.learner import Learner
 from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
@@ -39,10 +48,12 @@ from sb3_ald.policies import (
     index_state,
     sample_actions,
 )
-from sb3_ald.stats import MetricMeans, Throughput
+from sb3_ald.ray_pool import RayActorPool, check_ray_installed
+from sb3_ald.stats import ActorRates, MetricMeans, Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 _ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
+_POOL_POLL_S = 0.05
 
 
 class VMPODuals(nn.Module):
@@ -64,12 +75,14 @@ class VMPO(OnPolicyAlgorithm):
 
     :param policy: "LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy" or a policy class.
     :param env: an env id (then ``n_envs`` envs in a ``vec_env_cls``, SubprocVecEnv by default), a gym
-        env or a VecEnv. Actions must be Discrete.
+        env or a VecEnv. Actions must be Discrete. With an actor pool, an env id or an env made by
+        ``gym.make`` (each actor makes its own from the env's spec).
     :param learning_rate: Adam's learning rate for the model and the duals, or a schedule.
     :param n_steps: T_U, steps per env per trajectory.
     :param batch_size: trajectories per learner update.
     :param gamma: discount factor.
-    :param n_envs: envs to build when ``env`` is an id (the paper's N_A).
+    :param n_envs: envs to build when ``env`` is an id (the paper's N_A); with an actor pool, the
+        number of actors (a VecEnv passed as ``env`` gives its own count).
     :param vec_env_cls: VecEnv class for an env id.
     :param target_update_interval: K_L, learner updates between refreshes of the target (acting) copy.
     :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1);
@@ -84,6 +97,14 @@ class VMPO(OnPolicyAlgorithm):
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
         False runs each update inline, deterministically for a fixed seed.
     :param queue_size: rollouts the learner queue holds before the actors wait.
+    :param actors: who steps the envs. ``"vecenv"``: the acting copy in the main process, batched over
+        a VecEnv. ``"processes"``: ``n_envs`` actor processes (forkserver, else spawn), one env and one
+        acting copy each, at batch 1. ``"ray"``: the same actors as Ray actors on the cluster that
+        ``ray.init()`` connected (or ``address="auto"``); needs the extra ``sb3-ald[ray]``. With a pool
+        the model's own env (``get_env()``, what callbacks see) is one env in the main process that
+        never steps during training, and ``on_step`` runs once per env step.
+    :param max_actor_restarts: how many dead actors (env exception, killed process) a pool replaces
+        over one ``learn()`` before it raises.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
@@ -110,6 +131,8 @@ class VMPO(OnPolicyAlgorithm):
         max_grad_norm: float | None = None,
         async_learner: bool = True,
         queue_size: int = 4,
+        actors: str = "vecenv",
+        max_actor_restarts: int = 10,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -142,13 +165,29 @@ class VMPO(OnPolicyAlgorithm):
             raise ValueError(f"top_fraction must be in (0, 1], got {top_fraction!r}")
         if max_grad_norm is not None:
             _positive("max_grad_norm", max_grad_norm)
+        if actors not in ACTOR_KINDS:
+            raise ValueError(f"actors must be one of {ACTOR_KINDS}, got {actors!r}")
+        if not isinstance(max_actor_restarts, (int, np.integer)) or max_actor_restarts < 0:
+            raise ValueError(f"max_actor_restarts must be an integer >= 0, got {max_actor_restarts!r}")
+        if actors == "ray":
+            check_ray_installed()
         if isinstance(env, str):
             probe = gym.make(env)
             _check_action_space(probe.action_space, self)
             probe.close()
         elif env is not None:
             _check_action_space(env.action_space, self)
-        if isinstance(env, str):
+        self.n_actors = n_envs
+        if actors != "vecenv":
+            if vec_env_cls is not None:
+                raise ValueError(f"vec_env_cls applies to actors='vecenv' only, got actors={actors!r}")
+            if isinstance(env, VecEnv):
+                self.n_actors = env.num_envs
+            if isinstance(env, str) or (isinstance(env, VecEnv) and env.num_envs > 1):
+                env = _main_process_env(_env_spec(env, actors), seed)
+            elif env is not None:
+                _env_spec(env, actors)  # refuse an env the actors could not make
+        elif isinstance(env, str):
             # The spec, not the id: subprocesses need not have imported whatever registered the id.
             spec = gym.spec(env)
             env = make_vec_env(
@@ -187,6 +226,8 @@ class VMPO(OnPolicyAlgorithm):
         self.max_grad_norm = max_grad_norm
         self.async_learner = async_learner
         self.queue_size = queue_size
+        self.actors = actors
+        self.max_actor_restarts = max_actor_restarts
         self._n_updates = 0  # saved with the model, so a loaded model keeps counting
         if _init_setup_model:
             self._setup_model()
@@ -218,6 +259,11 @@ class VMPO(OnPolicyAlgorithm):
         self._acting_version = 0
         self._acting_state: Any = None
         self._runner_states: list[Any] = []
+        self._actor_pool: ActorPool | None = None
+        self._pool_version = 0
+        self._pool_carry: Trajectory | None = None  # arrived, but its actor already is in the group
+        self._actor_rates = ActorRates()
+        self._pool_stats = MetricMeans()
 
     @staticmethod
     def _frozen_copy(policy: RecurrentSequencePolicy) -> RecurrentSequencePolicy:
@@ -239,6 +285,10 @@ class VMPO(OnPolicyAlgorithm):
             "_published",
             "_acting_state",
             "_runner_states",
+            "_actor_pool",
+            "_pool_carry",
+            "_actor_rates",
+            "_pool_stats",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -311,7 +361,7 @@ class VMPO(OnPolicyAlgorithm):
         self, total_timesteps: int, callback: MaybeCallback, *args: Any
     ) -> tuple[int, BaseCallback]:
         result = super()._setup_learn(total_timesteps, callback, *args)
-        n_envs = self.env.num_envs
+        n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
         if self._acting_state is None or len(self._runner_states) != n_envs:
             self._acting_state = self.acting_policy.initial_acting_state(n_envs)
             runner_state = self._initial_runner_state(n_envs)
@@ -321,8 +371,11 @@ class VMPO(OnPolicyAlgorithm):
     def _start_workers(self) -> None:
         if self.async_learner:
             self._learner.start()
+        if self.actors != "vecenv":
+            self._start_actors()
 
     def _stop_workers(self) -> None:
+        self._stop_actors()
         self._learner.stop()
 
     def _check_workers(self) -> None:
@@ -336,7 +389,8 @@ class VMPO(OnPolicyAlgorithm):
             self._learner.feed(rollout)
 
     def close(self) -> None:
-        """Stop the learner thread and close the envs (and their subprocesses)."""
+        """Stop the learner thread and any actors, and close the envs (and their subprocesses)."""
+        self._stop_actors()
         self._learner.stop()
         if self.env is not None:
             _close_env(self.env)
@@ -352,7 +406,12 @@ class VMPO(OnPolicyAlgorithm):
     def collect_rollouts(  # type: ignore[override]
         self, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
     ) -> TrajectoryBatch | None:
-        """Step the envs with the acting copy for ``n_rollout_steps``; None if a callback stopped training."""
+        """Step the envs with the acting copy for ``n_rollout_steps``; None if a callback stopped training.
+
+        With an actor pool, gather the next trajectories from the actors instead.
+        """
+        if self._actor_pool is not None:
+            return self._collect_from_actors(callback)
         self._refresh_acting_policy()
         policy, device, n_envs = self.acting_policy, self.device, env.num_envs
         obs_shape = self.observation_space.shape
@@ -429,6 +488,89 @@ class VMPO(OnPolicyAlgorithm):
                 final_obs, index_state(state, th.as_tensor(idx))
             ).cpu()
         return values
+
+    # ------------------------------------------------------------------ the actor pool
+    def _start_actors(self) -> None:
+        assert self.env is not None
+        spec = ActorSpec(
+            _env_spec(self.env, self.actors),
+            self.policy_class,  # type: ignore[arg-type]
+            self.policy_kwargs,
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            self.n_steps,
+        )
+        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
+        pool = pool_class(spec, self.n_actors, self.max_actor_restarts, self.seed)
+        self._actor_pool, self._pool_carry = pool, None
+        self._refresh_acting_policy()
+        pool.start({k: v.cpu() for k, v in self.acting_policy.state_dict().items()}, self._acting_version)
+        self._pool_version = self._acting_version
+
+    def _stop_actors(self) -> None:
+        pool, self._actor_pool = self._actor_pool, None
+        if pool is not None:
+            pool.stop()
+
+    def _broadcast(self) -> None:
+        """Send the newest published parameters to the actors, as one whole state dict."""
+        published = self._published
+        if published is not None and published[0] != self._pool_version:
+            assert self._actor_pool is not None
+            self._actor_pool.publish(published[1], published[0])
+            self._pool_version = published[0]
+
+    def _collect_from_actors(self, callback: BaseCallback) -> TrajectoryBatch | None:
+        """The next trajectories, at most one per actor, as one batch; None if a callback stopped training.
+
+        The group closes when every actor has sent one or when an actor sends again (its next
+        trajectory opens the next group), so the learner runner still sees each actor's
+        trajectories in order. Callbacks run once per env step of each trajectory as it arrives.
+        """
+        pool = self._actor_pool
+        assert pool is not None
+        callback.on_rollout_start()
+        group: list[Trajectory] = []
+        while len(group) < self.n_actors:
+            self._broadcast()
+            trajectory, self._pool_carry = self._pool_carry, None
+            if trajectory is None:
+                trajectory = pool.next(_POOL_POLL_S)
+                self._check_workers()
+                if trajectory is None:
+                    continue
+            if any(t.actor_id == trajectory.actor_id for t in group):
+                self._pool_carry = trajectory
+                break
+            group.append(trajectory)
+            if not self._on_trajectory(trajectory, callback):
+                return None
+        callback.on_rollout_end()
+        return trajectory_batch(group, self.device)
+
+    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
+        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
+        self._actor_rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
+        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
+        self._pool_stats.record({"train/policy_lag": self._pool_version - trajectory.version})
+        dones = trajectory.dones
+        for t in range(trajectory.n_steps):
+            self.num_timesteps += 1
+            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
+            callback.update_locals(
+                {
+                    "infos": infos,
+                    "dones": step_dones,
+                    "rewards": trajectory.rewards[t : t + 1],
+                    "actions": trajectory.actions[t : t + 1],
+                    "new_obs": trajectory.observations[t + 1 : t + 2],
+                    "actor_id": trajectory.actor_id,
+                }
+            )
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, step_dones)
+        return True
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
@@ -587,6 +729,14 @@ class VMPO(OnPolicyAlgorithm):
             self.logger.record(key, value)
         actor_sps, _, _ = self._acting_time.pop()
         _, learner_sps, learner_busy = self._learner.work.pop()
+        if self._actor_pool is not None:
+            # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
+            actor_sps, actor_sps_sum = self._actor_rates.pop()
+            self.logger.record("time/actor_sps_sum", actor_sps_sum)
+            self.logger.record("actors/restarts", self._actor_pool.restarts)
+            self.logger.record("actors/lost_steps", self._actor_pool.lost_steps)
+            for key, value in self._pool_stats.pop().items():
+                self.logger.record(key, value)
         self.logger.record("time/actor_sps", actor_sps)
         self.logger.record("time/learner_sps", learner_sps)
         self.logger.record("time/learner_idle", 1.0 - learner_busy)
@@ -597,6 +747,26 @@ class VMPO(OnPolicyAlgorithm):
 def _check_action_space(action_space: spaces.Space, algo: object) -> None:
     if not isinstance(action_space, spaces.Discrete):
         raise ValueError(f"{type(algo).__name__} supports Discrete action spaces, got {action_space}")
+
+
+def _env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
+    """The spec each actor makes its env from: an id's, or that of an env made by ``gym.make``."""
+    if isinstance(env, str):
+        return gym.spec(env)
+    spec = env.get_attr("spec", [0])[0] if isinstance(env, VecEnv) else env.spec
+    if spec is None:
+        raise ValueError(
+            f"actors={actors!r} needs an env id or an env made by gym.make (each actor makes its own env "
+            f"from the spec), got {env!r} with no spec"
+        )
+    # SB3's Monitor cannot be remade from a spec; each actor wraps its env in its own
+    wrappers = tuple(w for w in spec.additional_wrappers if w.name != Monitor.__name__)
+    return dataclasses.replace(spec, additional_wrappers=wrappers)
+
+
+def _main_process_env(spec: gym.envs.registration.EnvSpec, seed: int | None) -> VecEnv:
+    """The one env an actor pool leaves in the main process: spaces, ``get_env()``, callbacks."""
+    return make_vec_env(lambda: gym.make(spec), n_envs=1, seed=seed, vec_env_cls=DummyVecEnv)
 
 
 def _close_env(env: VecEnv) -> None:

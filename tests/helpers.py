@@ -1,5 +1,7 @@
-"""Test helpers: a minimal memory task, an env with continuous actions, an interrupting callback."""
+"""Test helpers: a minimal memory task (registered, for actor processes), an env that breaks, an env
+with continuous actions, an interrupting callback."""
 
+import os
 import threading
 
 import gymnasium as gym
@@ -45,12 +47,51 @@ class RecallEnv(gym.Env):
         return self._obs(), 0.0, False, False, {}
 
 
+class FailingRecallEnv(RecallEnv):
+    """RecallEnv that raises on its `fail_at`-th step: always, or only once in all processes when
+    `once` names a file (created by the first failure)."""
+
+    def __init__(self, delay: int = 5, fail_at: int = 10, once: str | None = None) -> None:
+        super().__init__(delay)
+        self.fail_at, self.once, self._steps = fail_at, once, 0
+
+    def step(self, action):
+        self._steps += 1
+        if self._steps == self.fail_at and not (self.once and os.path.exists(self.once)):
+            if self.once:
+                open(self.once, "w").close()
+            raise RuntimeError("FailingRecallEnv broke on purpose")
+        return super().step(action)
+
+
+# Actor processes make their envs from a spec, so the test envs are registered.
+RECALL_ID, FAILING_ID = "sb3-ald-tests/Recall-v0", "sb3-ald-tests/FailingRecall-v0"
+for _id, _entry in ((RECALL_ID, RecallEnv), (FAILING_ID, FailingRecallEnv)):
+    if _id not in gym.registry:
+        gym.register(_id, entry_point=_entry)
+
+
 class BoxActions(gym.Wrapper):
     """The wrapped env with a continuous action space, which the algorithms must refuse."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         self.action_space = spaces.Box(-1, 1, (2,))
+
+
+class StopAtSuccess(BaseCallback):
+    """Stops once the success rate over the last 100 episodes reaches `threshold`."""
+
+    def __init__(self, threshold: float) -> None:
+        super().__init__()
+        self.threshold = threshold
+        self.success = 0.0
+
+    def _on_step(self) -> bool:
+        buffer = self.model.ep_success_buffer
+        if len(buffer) == buffer.maxlen:
+            self.success = float(np.mean(buffer))
+        return self.success < self.threshold
 
 
 class Interrupt(BaseCallback):
@@ -64,6 +105,13 @@ class Interrupt(BaseCallback):
         if self.num_timesteps > self.after:
             raise KeyboardInterrupt
         return True
+
+
+def children() -> list:
+    """Child processes still alive (actor processes, env subprocesses)."""
+    import multiprocessing
+
+    return multiprocessing.active_children()
 
 
 def worker_threads() -> list[threading.Thread]:

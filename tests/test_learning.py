@@ -1,30 +1,13 @@
 """VMPO and ALD learn tasks that need memory: a quick recall task by default, I-Maze-9 in the slow suite."""
 
-import numpy as np
 import pytest
-from helpers import RecallEnv
-from stable_baselines3.common.callbacks import BaseCallback
+from helpers import RecallEnv, StopAtSuccess
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_ald  # noqa: F401
 from sb3_ald.ald import ALD
 from sb3_ald.vmpo import VMPO
-
-
-class StopAtSuccess(BaseCallback):
-    """Stops once the success rate over the last 100 episodes reaches `threshold`."""
-
-    def __init__(self, threshold: float) -> None:
-        super().__init__()
-        self.threshold = threshold
-        self.success = 0.0
-
-    def _on_step(self) -> bool:
-        buffer = self.model.ep_success_buffer
-        if len(buffer) == buffer.maxlen:
-            self.success = float(np.mean(buffer))
-        return self.success < self.threshold
 
 
 @pytest.mark.parametrize("async_learner", [False, True])

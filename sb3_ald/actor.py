@@ -1,0 +1,210 @@
+"""One actor at batch 1: its own env and its own copy of the acting model (the paper's figure 2).
+
+An actor process or a Ray actor runs an :class:`ActorLoop`: it steps its env ``n_steps`` at a time
+and returns a :class:`Trajectory` of numpy arrays (cheap to pickle), which the main process turns
+into the learner's :class:`~sb3_ald.buffers.TrajectoryBatch` with :func:`trajectory_batch`.
+Parameters arrive as whole state dicts, tagged with a version, and are swapped in between
+trajectories, never during one.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
+from stable_baselines3.common.monitor import Monitor
+
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.policies import RecurrentSequencePolicy, cat_states, sample_actions
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    """What an actor needs to build itself in another process: the env and the acting model."""
+
+    env_spec: EnvSpec
+    policy_class: type[RecurrentSequencePolicy]
+    policy_kwargs: dict[str, Any]
+    observation_space: spaces.Space
+    action_space: spaces.Discrete
+    n_steps: int
+
+
+@dataclass
+class Trajectory:
+    """``n_steps`` of one actor, with the observation and episode start that follow the last step."""
+
+    actor_id: int
+    version: int  # of the parameters that acted
+    observations: np.ndarray  # [T + 1, *obs]
+    episode_starts: np.ndarray  # [T + 1]
+    actions: np.ndarray  # [T]
+    rewards: np.ndarray  # [T]
+    terminations: np.ndarray  # [T]
+    truncations: np.ndarray  # [T]
+    truncation_values: np.ndarray  # [T], the actor's value of the final observation at a time limit
+    behaviour_logits: np.ndarray  # [T, A]
+    initial_state: Any  # the actor's recurrent state before step 0, batch 1, as numpy arrays
+    infos: list[dict[str, Any]]  # as a VecEnv gives them: terminal_observation, TimeLimit.truncated
+    cpu_seconds: float  # the actor's CPU time for the T steps (acting and env)
+    incarnation: int = 0  # which start of this actor id produced it (replacements count up)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.actions)
+
+    @property
+    def dones(self) -> np.ndarray:
+        return self.terminations | self.truncations
+
+
+@dataclass
+class ActorFailure:
+    """An actor's last message: the error that ended it, and the env steps it took but never sent."""
+
+    actor_id: int
+    error: str
+    lost_steps: int
+    incarnation: int = 0
+
+
+@dataclass
+class ActorLoop:
+    """An env and an acting model at batch 1, stepped ``n_steps`` at a time."""
+
+    spec: ActorSpec
+    actor_id: int
+    seed: int
+    incarnation: int = 0
+    version: int = field(default=-1, init=False)
+
+    def __post_init__(self) -> None:
+        th.set_num_threads(1)  # the paper's actors are single-threaded processes
+        th.manual_seed(self.seed)
+        self.env = Monitor(gym.make(self.spec.env_spec))
+        self.policy = self.spec.policy_class(
+            self.spec.observation_space, self.spec.action_space, _no_schedule, **self.spec.policy_kwargs
+        ).requires_grad_(False)
+        self.policy.optimizer = None  # type: ignore[assignment]
+        self._obs, _ = self.env.reset(seed=self.seed)
+        self._start = True
+        self._state = self.policy.initial_acting_state(1)
+        self.partial_steps = 0  # env steps of the trajectory under way
+
+    def load(self, state_dict: dict[str, Any], version: int) -> None:
+        """Swap in a whole state dict (between trajectories)."""
+        # shared-memory tensors from a process pool, read-only numpy arrays from Ray (copied)
+        tensors = {k: v if isinstance(v, th.Tensor) else th.tensor(v) for k, v in state_dict.items()}
+        self.policy.load_state_dict(tensors)
+        self.version = version
+
+    def rollout(self, on_step: Callable[[], None] | None = None) -> Trajectory:
+        """Step ``n_steps``; ``on_step`` runs after each env step (a shared step counter, say)."""
+        steps, env, policy = self.spec.n_steps, self.env, self.policy
+        obs_buf = np.zeros((steps + 1, *self.spec.observation_space.shape), np.float32)
+        starts = np.zeros(steps + 1, np.float32)
+        actions = np.zeros(steps, np.int64)
+        rewards, truncation_values = np.zeros((2, steps), np.float32)
+        terminations, truncations = np.zeros((2, steps), bool)
+        logits_buf = np.zeros((steps, self.spec.action_space.n), np.float32)
+        infos: list[dict[str, Any]] = []
+        initial_state, state = numpy_state(self._state), self._state
+        began = time.thread_time()
+        self.partial_steps = 0
+        with th.no_grad():
+            for t in range(steps):
+                obs_buf[t], starts[t] = self._obs, self._start
+                obs = th.as_tensor(obs_buf[t : t + 1])
+                logits, state = policy.act(obs, th.ones(1) if self._start else None, state)
+                action = int(sample_actions(logits)[0])
+                obs, reward, terminated, truncated, info = env.step(action)
+                self.partial_steps += 1
+                if on_step is not None:
+                    on_step()
+                logits_buf[t], actions[t], rewards[t] = logits[0].numpy(), action, reward
+                terminations[t], truncations[t] = terminated, truncated and not terminated
+                self._start = terminated or truncated
+                if self._start:
+                    info = {**info, "terminal_observation": obs, "TimeLimit.truncated": truncations[t]}
+                    if truncations[t]:
+                        final = th.as_tensor(np.asarray(obs, np.float32)[None])
+                        truncation_values[t] = policy.terminal_values(final, state).item()
+                    obs, _ = env.reset()
+                infos.append(info)
+                self._obs = obs
+        obs_buf[steps], starts[steps] = self._obs, self._start
+        self._state = state
+        return Trajectory(
+            self.actor_id,
+            self.version,
+            obs_buf,
+            starts,
+            actions,
+            rewards,
+            terminations,
+            truncations,
+            truncation_values,
+            logits_buf,
+            initial_state,
+            infos,
+            time.thread_time() - began,
+            self.incarnation,
+        )
+
+    def failure(self) -> ActorFailure:
+        """The message for the exception being handled."""
+        return ActorFailure(self.actor_id, traceback.format_exc(), self.partial_steps, self.incarnation)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _no_schedule(_: float) -> float:
+    return 0.0  # actors never step an optimizer
+
+
+def numpy_state(state: Any) -> Any:
+    """A recurrent state (tensors in tuples / NamedTuples) as numpy arrays, to pickle cheaply."""
+    return _map_state(state, lambda x: x.detach().cpu().numpy().copy())
+
+
+def torch_state(state: Any, device: th.device | str = "cpu") -> Any:
+    return _map_state(state, lambda x: th.tensor(x, device=device))  # a copy: Ray hands read-only arrays
+
+
+def _map_state(state: Any, fn: Callable[[Any], Any]) -> Any:
+    if state is None:
+        return None
+    if isinstance(state, tuple):
+        mapped = [_map_state(x, fn) for x in state]
+        return type(state)(*mapped) if hasattr(state, "_fields") else tuple(mapped)
+    return fn(state)
+
+
+def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> TrajectoryBatch:
+    """Trajectories of distinct actors side by side, as the learner's time-major batch."""
+
+    def stack(name: str, dtype: th.dtype | None = None) -> th.Tensor:
+        array = np.stack([getattr(t, name) for t in trajectories], axis=1)
+        return th.as_tensor(array, dtype=dtype, device=device)
+
+    return TrajectoryBatch(
+        observations=stack("observations"),
+        episode_starts=stack("episode_starts"),
+        actions=stack("actions"),
+        rewards=stack("rewards"),
+        terminations=stack("terminations"),
+        truncations=stack("truncations"),
+        truncation_values=stack("truncation_values"),
+        behaviour_logits=stack("behaviour_logits"),
+        initial_state=cat_states([torch_state(t.initial_state, device) for t in trajectories]),
+        env_ids=th.as_tensor([t.actor_id for t in trajectories]),
+    )

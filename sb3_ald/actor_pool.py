@@ -1,0 +1,317 @@
+"""The actor pool: ``n_actors`` actors at batch 1, each in its own process, feeding the learner.
+
+:class:`ProcessActorPool` runs them as local processes (forkserver, else spawn); the Ray pool in
+:mod:`sb3_ald.ray_pool` runs the same :class:`~sb3_ald.actor.ActorLoop` as Ray actors. Both hand
+the main process one :class:`~sb3_ald.actor.Trajectory` at a time and take parameters as whole
+state dicts with a version.
+
+Nothing here takes a lock another process could die holding: an actor killed at any moment
+(kill -9) can only break its own pipe. Each actor has its own pipe, a flow-control count (at most
+``max_in_flight`` trajectories it sent that the main process has not taken) and a step counter;
+parameters sit in shared memory behind a sequence counter, so readers never block the writer.
+A dead actor is reported and replaced, up to ``max_restarts`` replacements in all.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from multiprocessing.connection import Connection, wait
+from traceback import format_exc
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
+
+logger = logging.getLogger("sb3_ald")
+
+ACTOR_KINDS = ("vecenv", "processes", "ray")
+_MAX_IN_FLIGHT = 2
+_STOP_GRACE_S = 5.0
+
+
+class ActorPoolError(RuntimeError):
+    """Actors kept dying: more replacements than ``max_actor_restarts`` allow."""
+
+
+class ActorPool(ABC):
+    """Starts, feeds and replaces actors; counts what failures cost.
+
+    :param spec: how each actor builds its env and model.
+    :param n_actors: actors to run.
+    :param max_restarts: replacements allowed over the pool's life before :meth:`next` raises.
+    :param seed: actor ``i`` seeds its env and sampling with ``seed + i`` (replacements shift it).
+    """
+
+    def __init__(self, spec: ActorSpec, n_actors: int, max_restarts: int, seed: int | None) -> None:
+        self.spec = spec
+        self.n_actors = n_actors
+        self.max_restarts = max_restarts
+        self.seed = int(np.random.default_rng().integers(2**31)) if seed is None else seed
+        self.restarts = 0
+        self.lost_steps = 0  # env steps actors took that never reached the learner
+        self._incarnations = [0] * n_actors
+
+    def _actor_seed(self, actor_id: int) -> int:
+        return self.seed + actor_id + 7919 * self._incarnations[actor_id]
+
+    @abstractmethod
+    def start(self, params: dict[str, th.Tensor], version: int) -> None:
+        """Start every actor with these parameters."""
+
+    @abstractmethod
+    def publish(self, params: dict[str, th.Tensor], version: int) -> None:
+        """Make a whole state dict the actors' next parameters."""
+
+    @abstractmethod
+    def next(self, timeout: float) -> Trajectory | None:
+        """The next trajectory from any actor, or None after ``timeout`` seconds without one.
+
+        Replaces actors that died meanwhile; raises :class:`ActorPoolError` when they may not be.
+        """
+
+    @abstractmethod
+    def stop(self) -> None:
+        """End every actor; nothing of the pool survives this."""
+
+    @abstractmethod
+    def _replace(self, actor_id: int) -> None:
+        """Start a new actor in the slot of a dead one (its incarnation is already counted up)."""
+
+    def _failed(self, actor_id: int, error: str, lost_steps: int) -> None:
+        """Report a dead actor, count its loss, and replace it while restarts remain."""
+        self.lost_steps += lost_steps
+        logger.warning("sb3-ald actor %d died (%d env steps lost): %s", actor_id, lost_steps, error.strip())
+        if self.restarts >= self.max_restarts:
+            raise ActorPoolError(
+                f"actor {actor_id} died and max_actor_restarts={self.max_restarts} replacements are used up; "
+                f"its error: {error.strip()}"
+            )
+        self.restarts += 1
+        self._incarnations[actor_id] += 1
+        self._replace(actor_id)
+
+
+class SharedParameters:
+    """A state dict in shared memory with a sequence counter: one writer, lock-free readers.
+
+    The counter is odd while the writer copies; a reader that sees it odd, or changed across its
+    own copy, copies again, so it never keeps a half-written state dict.
+    """
+
+    def __init__(self, params: dict[str, th.Tensor], version: int, ctx: Any) -> None:
+        self.tensors = {k: v.detach().cpu().clone().share_memory_() for k, v in params.items()}
+        self._sequence = ctx.RawValue("q", 0)
+        self._version = ctx.RawValue("q", version)
+
+    @property
+    def version(self) -> int:
+        return self._version.value
+
+    def write(self, params: dict[str, th.Tensor], version: int) -> None:
+        self._sequence.value += 1
+        for name, tensor in self.tensors.items():
+            tensor.copy_(params[name])
+        self._version.value = version
+        self._sequence.value += 1
+
+    def read_into(self, actor: ActorLoop) -> None:
+        """Load the newest parameters into the actor if it has older ones."""
+        while self._version.value != actor.version:
+            before = self._sequence.value
+            if before % 2:
+                time.sleep(0)
+                continue
+            version = self._version.value
+            actor.load(self.tensors, version)
+            if self._sequence.value == before:
+                return
+            actor.version = -1
+
+
+class _Control:
+    """Per-actor shared counters (no locks): trajectories sent and taken, env steps stepped; a stop flag."""
+
+    def __init__(self, n_actors: int, ctx: Any) -> None:
+        self.stop = ctx.RawValue("b", 0)
+        self.sent = ctx.RawArray("q", n_actors)
+        self.taken = ctx.RawArray("q", n_actors)
+        self.stepped = ctx.RawArray("q", n_actors)
+
+
+def _context() -> Any:
+    """forkserver where the platform has it (actors fork from a server that imported torch once)."""
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["sb3_ald.actor_pool"])
+        return ctx
+    return mp.get_context("spawn")
+
+
+def _actor_main(
+    spec: ActorSpec,
+    actor_id: int,
+    incarnation: int,
+    seed: int,
+    params: SharedParameters,
+    control: _Control,
+    conn: Connection,
+    main_pid: int,
+) -> None:
+    """An actor process: step, send, and wait when ``_MAX_IN_FLIGHT`` trajectories are untaken."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    actor: ActorLoop | None = None
+    stepped = control.stepped
+
+    def count_step() -> None:
+        stepped[actor_id] += 1
+
+    def running() -> bool:
+        return not control.stop.value and _alive(main_pid)  # a killed main process leaves no orphans
+
+    try:
+        actor = ActorLoop(spec, actor_id, seed, incarnation)
+        while running():
+            params.read_into(actor)
+            trajectory = actor.rollout(count_step)
+            while control.sent[actor_id] - control.taken[actor_id] >= _MAX_IN_FLIGHT:
+                if not running():
+                    return
+                time.sleep(0.001)
+            control.sent[actor_id] += 1
+            conn.send(trajectory)
+    except Exception:
+        # no actor means it could not be built: nothing was stepped
+        failure = actor.failure() if actor else ActorFailure(actor_id, format_exc(), 0, incarnation)
+        try:
+            conn.send(failure)
+        except OSError:
+            pass
+    finally:
+        conn.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+class ProcessActorPool(ActorPool):
+    """Actors as local processes, one env and one actor copy each, parameters in shared memory."""
+
+    def start(self, params: dict[str, th.Tensor], version: int) -> None:
+        self._ctx = _context()
+        self._params = SharedParameters(params, version, self._ctx)
+        self._control = _Control(self.n_actors, self._ctx)
+        self._processes: list[Any] = [None] * self.n_actors
+        self._conns: list[Connection | None] = [None] * self.n_actors
+        self._received = np.zeros(self.n_actors, np.int64)  # env steps taken from each slot
+        self._ready: deque[Trajectory] = deque()
+        for actor_id in range(self.n_actors):
+            self._launch(actor_id)
+
+    @property
+    def pids(self) -> list[int]:
+        """The actor processes' ids (tests kill one)."""
+        return [p.pid for p in self._processes if p is not None]
+
+    def _launch(self, actor_id: int) -> None:
+        reader, writer = self._ctx.Pipe(duplex=False)
+        process = self._ctx.Process(
+            target=_actor_main,
+            args=(
+                self.spec,
+                actor_id,
+                self._incarnations[actor_id],
+                self._actor_seed(actor_id),
+                self._params,
+                self._control,
+                writer,
+                os.getpid(),
+            ),
+            name=f"sb3-ald-actor-{actor_id}",
+            daemon=True,
+        )
+        process.start()
+        writer.close()  # the child holds the only write end: its death closes the pipe
+        self._processes[actor_id], self._conns[actor_id] = process, reader
+
+    def _replace(self, actor_id: int) -> None:
+        self._reap(actor_id)
+        # What the dead actor stepped but never sent is lost; its successor starts the count afresh.
+        self._control.taken[actor_id] = self._control.sent[actor_id]
+        self._received[actor_id] = self._control.stepped[actor_id]
+        self._launch(actor_id)
+
+    def _reap(self, actor_id: int) -> int | None:
+        process, conn = self._processes[actor_id], self._conns[actor_id]
+        if conn is not None:
+            conn.close()
+        if process is None:
+            return None
+        process.join(timeout=1.0)
+        if process.is_alive():
+            process.kill()
+            process.join()
+        self._processes[actor_id] = self._conns[actor_id] = None
+        return process.exitcode
+
+    def publish(self, params: dict[str, th.Tensor], version: int) -> None:
+        self._params.write(params, version)
+
+    def next(self, timeout: float) -> Trajectory | None:
+        if not self._ready:
+            conns = [c for c in self._conns if c is not None]
+            for conn in wait(conns, timeout):
+                self._receive(self._conns.index(conn))
+        return self._ready.popleft() if self._ready else None
+
+    def _receive(self, actor_id: int) -> None:
+        conn = self._conns[actor_id]
+        assert conn is not None
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            exitcode = self._reap(actor_id)
+            message = ActorFailure(actor_id, f"the actor process ended with exit code {exitcode}", 0)
+        if isinstance(message, ActorFailure):
+            self._reap(actor_id)
+            # the step counter also covers a process killed mid-trajectory, which sends nothing
+            lost = self._control.stepped[actor_id] - int(self._received[actor_id])
+            self._failed(actor_id, message.error, lost)
+            return
+        self._control.taken[actor_id] += 1
+        self._received[actor_id] += message.n_steps
+        self._ready.append(message)
+
+    def stop(self) -> None:
+        """Ask every actor to stop after its trajectory, then end those that do not in time."""
+        control = getattr(self, "_control", None)
+        if control is None:
+            return
+        control.stop.value = 1
+        deadline = time.monotonic() + _STOP_GRACE_S
+        for actor_id, process in enumerate(self._processes):
+            if process is None:
+                continue
+            while process.is_alive() and time.monotonic() < deadline:
+                conn = self._conns[actor_id]
+                if conn is not None and conn.poll(0.01):  # an actor blocked in send needs a reader
+                    try:
+                        conn.recv()
+                    except (EOFError, OSError):
+                        pass
+                process.join(timeout=0.01)
+            self._reap(actor_id)
+        self._ready.clear()
+        del self._control

@@ -1,0 +1,124 @@
+"""The actor pool on Ray: the same actors as :mod:`sb3_ald.actor_pool`, as Ray actors on a cluster.
+
+Each Ray actor holds an :class:`~sb3_ald.actor.ActorLoop` and answers ``rollout`` calls; the pool
+keeps two calls in flight per actor, so an actor steps again while its last trajectory travels.
+A parameter broadcast is one ``ray.put``; each call carries the reference (boxed in a list, so Ray
+does not fetch it for every call) and the actor fetches it only when the version changed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any
+
+import torch as th
+
+from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
+from sb3_ald.actor_pool import ActorPool
+
+_IN_FLIGHT = 2
+_INSTALL_HINT = "actors='ray' needs Ray, which is the optional extra sb3-ald[ray]: pip install 'sb3-ald[ray]'"
+
+
+def check_ray_installed() -> None:
+    """Raise a clear ImportError, before anything starts, if Ray is missing."""
+    if importlib.util.find_spec("ray") is None:
+        raise ImportError(_INSTALL_HINT)
+
+
+class RayActor:
+    """The body of a Ray actor (made remote by the pool, so this module imports without Ray)."""
+
+    def __init__(self, spec: ActorSpec, actor_id: int, seed: int, incarnation: int) -> None:
+        self.actor = ActorLoop(spec, actor_id, seed, incarnation)
+
+    def rollout(self, params: list[Any], version: int) -> Trajectory | ActorFailure:
+        import ray
+
+        try:
+            if version != self.actor.version:
+                self.actor.load(ray.get(params[0]), version)
+            return self.actor.rollout()
+        except Exception:
+            return self.actor.failure()
+
+
+class RayActorPool(ActorPool):
+    """Actors as Ray actors on the connected cluster (``ray.init()`` by the user, or ``address="auto"``).
+
+    Each actor asks for ``min(1, cluster CPUs / n_actors)`` CPUs, so every actor fits on a small
+    cluster (a whole CPU each would deadlock a 2-CPU one).
+    """
+
+    def start(self, params: dict[str, th.Tensor], version: int) -> None:
+        import ray
+
+        if not ray.is_initialized():
+            try:
+                ray.init(address="auto")
+            except ConnectionError as error:
+                raise RuntimeError(
+                    "actors='ray' needs a Ray cluster: call ray.init() before learn(), or start one with "
+                    "`ray start --head`"
+                ) from error
+        cpus = float(ray.cluster_resources().get("CPU", 1.0))
+        self._remote = ray.remote(num_cpus=min(1.0, cpus / self.n_actors), max_restarts=0)(RayActor)
+        self._handles: list[Any] = [None] * self.n_actors
+        self._in_flight: dict[Any, tuple[int, int]] = {}  # call -> (actor id, incarnation)
+        self.publish(params, version)
+        for actor_id in range(self.n_actors):
+            self._replace(actor_id)
+
+    def publish(self, params: dict[str, th.Tensor], version: int) -> None:
+        import ray
+
+        self._params = [ray.put({k: v.detach().cpu().numpy() for k, v in params.items()})]
+        self._version = version
+
+    def _replace(self, actor_id: int) -> None:
+        import ray
+
+        if self._handles[actor_id] is not None:
+            ray.kill(self._handles[actor_id], no_restart=True)
+        self._handles[actor_id] = self._remote.remote(
+            self.spec, actor_id, self._actor_seed(actor_id), self._incarnations[actor_id]
+        )
+        for _ in range(_IN_FLIGHT):
+            self._call(actor_id)
+
+    def _call(self, actor_id: int) -> None:
+        call = self._handles[actor_id].rollout.remote(self._params, self._version)
+        self._in_flight[call] = (actor_id, self._incarnations[actor_id])
+
+    def next(self, timeout: float) -> Trajectory | None:
+        import ray
+
+        ready, _ = ray.wait(list(self._in_flight), num_returns=1, timeout=timeout)
+        if not ready:
+            return None
+        actor_id, incarnation = self._in_flight.pop(ready[0])
+        if incarnation != self._incarnations[actor_id]:
+            return None  # a call to an actor already replaced
+        try:
+            message = ray.get(ready[0])
+        except ray.exceptions.RayActorError as error:  # killed, or its process died
+            message = ActorFailure(actor_id, f"the Ray actor died: {error}", 0, incarnation)
+        if isinstance(message, ActorFailure):
+            self._failed(actor_id, message.error, message.lost_steps)
+            return None
+        self._call(actor_id)
+        return message
+
+    def stop(self) -> None:
+        import ray
+
+        for handle in getattr(self, "_handles", []):
+            if handle is not None:
+                ray.kill(handle, no_restart=True)
+        self._handles = [None] * self.n_actors
+        self._in_flight = {}
+
+    @property
+    def handles(self) -> list[Any]:
+        """The Ray actor handles (tests kill one)."""
+        return list(self._handles)

@@ -1,0 +1,362 @@
+"""The actor pool: actors at batch 1 in their own processes (and on Ray), faults, SB3's contract."""
+
+import logging
+import os
+import signal
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from helpers import FAILING_ID, RECALL_ID, Interrupt, StopAtSuccess, children, worker_threads
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+
+import sb3_ald  # noqa: F401
+from sb3_ald.actor import ActorLoop, ActorSpec, numpy_state, torch_state, trajectory_batch
+from sb3_ald.actor_pool import ActorPoolError, ProcessActorPool, SharedParameters, _context
+from sb3_ald.ald import ALD
+from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
+from sb3_ald.vmpo import VMPO
+
+SMALL_GTRXL = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
+
+
+def spec(policy_class=LstmPolicy, policy_kwargs=None, env_id="IMaze-9-v0", n_steps=20) -> ActorSpec:
+    env = gym.make(env_id)
+    return ActorSpec(
+        gym.spec(env_id), policy_class, policy_kwargs or {}, env.observation_space, env.action_space, n_steps
+    )
+
+
+def make_ald(n_envs: int = 2, **kwargs) -> ALD:
+    kwargs = {
+        "n_steps": 8,
+        "batch_size": 4,
+        "seed": 0,
+        "learner_policy_kwargs": SMALL_GTRXL,
+        "n_distill_workers": 1,
+        "actors": "processes",
+        **kwargs,
+    }
+    return ALD("LstmPolicy", kwargs.pop("env", "IMaze-9-v0"), n_envs=n_envs, **kwargs)
+
+
+class Steps(BaseCallback):
+    """Records what each on_step call sees."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.infos: list[int] = []
+        self.actor_ids: set[int] = set()
+
+    def _on_step(self) -> bool:
+        self.infos.append(len(self.locals["infos"]))
+        self.actor_ids.add(self.locals["actor_id"])
+        assert self.num_timesteps == self.n_calls
+        return True
+
+
+class Kill(BaseCallback):
+    """Kills an actor process with SIGKILL once `after` env steps have passed."""
+
+    def __init__(self, after: int) -> None:
+        super().__init__()
+        self.after, self.killed = after, False
+
+    def _on_step(self) -> bool:
+        if not self.killed and self.num_timesteps > self.after:
+            os.kill(self.model._actor_pool.pids[0], signal.SIGKILL)
+            self.killed = True
+        return True
+
+
+# ---------------------------------------------------------------------- the actor itself
+@pytest.mark.parametrize(
+    "policy_class, policy_kwargs",
+    # memory as long as both trajectories, so one sequence call sees what each step saw
+    [(LstmPolicy, {}), (GTrXLPolicy, {**SMALL_GTRXL, "mem_len": 80}), (AsymmetricPolicy, {})],
+)
+def test_an_actor_trajectory_is_what_the_sequence_model_computes(policy_class, policy_kwargs):
+    actor = ActorLoop(spec(policy_class, policy_kwargs, n_steps=40), actor_id=3, seed=0)
+    first, second = actor.rollout(), actor.rollout()
+    for trajectory in (first, second):
+        assert trajectory.actor_id == 3 and trajectory.observations.shape == (41, 3, 9)
+        # the next trajectory starts where this one ended
+        starts, dones = trajectory.episode_starts, trajectory.dones
+        np.testing.assert_array_equal(starts[1:], dones)
+    np.testing.assert_array_equal(first.observations[-1], second.observations[0])
+    batch = trajectory_batch([second], th.device("cpu"))
+    full_state = actor.policy.join_state(
+        batch.initial_state, actor.policy.split_state(actor.policy.initial_state(1))[1]
+    )
+    with th.no_grad():
+        out = actor.policy.forward_sequence(batch.observations[:40], batch.episode_starts[:40], full_state)
+    th.testing.assert_close(out.logits, batch.behaviour_logits, atol=1e-5, rtol=1e-4)
+
+
+def test_an_actor_reports_episodes_like_a_vec_env():
+    actor = ActorLoop(spec(n_steps=500), actor_id=0, seed=0)
+    trajectory = actor.rollout()
+    done_infos = [info for info, done in zip(trajectory.infos, trajectory.dones, strict=True) if done]
+    assert done_infos, "IMaze-9 episodes end within 500 random steps"
+    for info in done_infos:
+        assert {"episode", "terminal_observation", "TimeLimit.truncated", "is_success"} <= set(info)
+    assert trajectory.cpu_seconds > 0
+
+
+def test_states_round_trip_through_numpy():
+    for policy in (
+        LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0),
+        GTrXLPolicy(spec().observation_space, spec().action_space, lambda _: 0, **SMALL_GTRXL),
+        AsymmetricPolicy(
+            spec().observation_space, spec().action_space, lambda _: 0, critic_kwargs=SMALL_GTRXL
+        ),
+    ):
+        state = policy.initial_state(1)
+        back = torch_state(numpy_state(state))
+        assert type(back) is type(state)
+        for a, b in zip(th.utils._pytree.tree_leaves(state), th.utils._pytree.tree_leaves(back), strict=True):
+            th.testing.assert_close(a, b)
+
+
+def test_shared_parameters_reach_an_actor_whole_and_versioned():
+    actor = ActorLoop(spec(), actor_id=0, seed=0)
+    other = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
+    shared = SharedParameters(actor.policy.state_dict(), version=1, ctx=_context())
+    shared.read_into(actor)
+    assert actor.version == 1
+    shared.write(other.state_dict(), version=2)
+    shared.read_into(actor)
+    assert actor.version == 2
+    for name, value in other.state_dict().items():
+        th.testing.assert_close(actor.policy.state_dict()[name], value)
+
+
+# ---------------------------------------------------------------------- the process pool
+def test_a_pool_replaces_a_killed_actor_and_counts_what_it_lost(caplog):
+    pool = ProcessActorPool(spec(), n_actors=2, max_restarts=1, seed=0)
+    policy = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
+    pool.start(policy.state_dict(), version=1)
+    try:
+        trajectories = []
+        while len(trajectories) < 20:
+            if (trajectory := pool.next(5.0)) is not None:
+                trajectories.append(trajectory)
+            if len(trajectories) == 10 and pool.restarts == 0:
+                victim = pool.pids[0]
+                os.kill(victim, signal.SIGKILL)
+                with caplog.at_level(logging.WARNING, logger="sb3_ald"):
+                    while pool.restarts == 0:
+                        pool.next(0.1)
+                pool.publish(policy.state_dict(), version=2)
+        assert pool.restarts == 1 and victim not in pool.pids and len(pool.pids) == 2
+        assert pool.lost_steps >= 0
+        assert "actor 0 died" in caplog.text and "exit code -9" in caplog.text
+        assert {t.version for t in trajectories[-4:]} == {2}
+        assert {t.actor_id for t in trajectories} == {0, 1}
+    finally:
+        pool.stop()
+    assert children() == []
+
+
+def test_processes_learn_with_sb3_semantics(tmp_path):
+    model = make_ald(n_envs=3)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    steps = Steps()
+    eval_env = Monitor(gym.make("IMaze-9-v0"))
+    callbacks = [
+        steps,
+        EvalCallback(eval_env, eval_freq=400, n_eval_episodes=2, log_path=str(tmp_path)),
+        CheckpointCallback(save_freq=600, save_path=str(tmp_path), name_prefix="ald"),
+    ]
+    model.learn(1200, callback=callbacks, log_interval=1, progress_bar=True)
+    assert model.num_timesteps >= 1200 and model.num_timesteps == steps.n_calls
+    assert set(steps.infos) == {1} and steps.actor_ids == {0, 1, 2}
+    assert model.get_env().num_envs == 1 and model.n_actors == 3
+    assert model._n_updates > 0 and model._distiller.steps > 0
+    assert (tmp_path / "evaluations.npz").exists() and (tmp_path / "ald_600_steps.zip").exists()
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in (
+        "time/actor_sps",
+        "time/actor_sps_sum",
+        "train/policy_lag",
+        "actors/restarts",
+        "actors/lost_steps",
+        "time/learner_idle",
+    ):
+        assert key in header
+    assert children() == [] and worker_threads() == []
+    mean_return, _ = evaluate_policy(model, model.get_env(), n_eval_episodes=2)
+    assert np.isfinite(mean_return)
+
+
+@pytest.mark.parametrize("policy, policy_kwargs", [("LstmPolicy", {}), ("GTrXLPolicy", SMALL_GTRXL)])
+def test_vmpo_baselines_run_on_actor_processes(policy, policy_kwargs):
+    model = VMPO(
+        policy,
+        "IMaze-9-v0",
+        n_envs=2,
+        n_steps=8,
+        batch_size=4,
+        seed=0,
+        actors="processes",
+        policy_kwargs=policy_kwargs,
+        target_update_interval=1,
+    )
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.learn(800)
+    assert model._n_updates > 0 and model._pool_version > 0
+    assert any(not th.equal(v, model.policy.state_dict()[k]) for k, v in before.items())
+    assert children() == []
+
+
+def test_save_and_load_keep_the_actor_pool(tmp_path):
+    model = make_ald(n_envs=2)
+    model.learn(300)
+    model.save(tmp_path / "ald")
+    loaded = ALD.load(tmp_path / "ald", env=gym.make("IMaze-9-v0"))
+    assert loaded.actors == "processes" and loaded.n_actors == 2
+    loaded.learn(300, reset_num_timesteps=False)
+    assert loaded.num_timesteps >= 600 and children() == []
+
+
+def test_a_killed_actor_is_replaced_and_training_goes_on(caplog):
+    model = make_ald(n_envs=2)
+    with caplog.at_level(logging.WARNING, logger="sb3_ald"):
+        model.learn(3000, callback=Kill(after=500))
+    assert model.num_timesteps >= 3000
+    assert "actor 0 died" in caplog.text
+    assert children() == [] and worker_threads() == []
+
+
+def test_an_env_that_raises_once_is_replaced(tmp_path, caplog):
+    env = gym.make(FAILING_ID, fail_at=30, once=str(tmp_path / "failed"))
+    model = VMPO("LstmPolicy", env, n_envs=2, n_steps=8, batch_size=4, seed=0, actors="processes")
+    with caplog.at_level(logging.WARNING, logger="sb3_ald"):
+        model.learn(1000)
+    assert (tmp_path / "failed").exists() and model.num_timesteps >= 1000
+    assert "FailingRecallEnv broke on purpose" in caplog.text
+    assert children() == []
+
+
+def test_actors_that_keep_failing_stop_learn_with_their_error():
+    env = gym.make(FAILING_ID, fail_at=5)
+    model = ALD(
+        "LstmPolicy",
+        env,
+        n_envs=2,
+        n_steps=8,
+        batch_size=4,
+        seed=0,
+        actors="processes",
+        learner_policy_kwargs=SMALL_GTRXL,
+        n_distill_workers=1,
+        max_actor_restarts=2,
+    )
+    with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=2.*FailingRecallEnv broke on purpose"):
+        model.learn(5000)
+    assert children() == [] and worker_threads() == []
+
+
+def test_keyboard_interrupt_leaves_no_actor_process():
+    model = make_ald(n_envs=2)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(10_000, callback=Interrupt(after=200))
+    assert children() == [] and worker_threads() == []
+    model.learn(200)  # and the model can learn again
+    model.close()
+    assert children() == []
+
+
+def test_a_learner_failure_stops_the_actors(monkeypatch):
+    model = make_ald(n_envs=2)
+
+    def broken(batch):
+        raise RuntimeError("learner broke")
+
+    monkeypatch.setattr(model._learner, "_update", broken)
+    with pytest.raises(RuntimeError, match="learner broke"):
+        model.learn(10_000)
+    assert children() == [] and worker_threads() == []
+
+
+def test_the_pool_learns_to_recall():
+    """As tests/test_learning.py's recall test, with the trajectories from 4 actor processes."""
+    model = VMPO(
+        "LstmPolicy", RECALL_ID, n_envs=4, learning_rate=3e-3, batch_size=16, seed=0, actors="processes"
+    )
+    stop = StopAtSuccess(0.9)
+    model.learn(300_000, callback=stop)
+    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+    assert children() == []
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"actors": "threads"}, "actors must be one of"),
+        ({"actors": "processes", "max_actor_restarts": -1}, "max_actor_restarts"),
+        ({"actors": "processes", "vec_env_cls": object}, "vec_env_cls applies to actors='vecenv'"),
+    ],
+)
+def test_bad_arguments_fail_before_anything_starts(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        VMPO("LstmPolicy", "IMaze-9-v0", **kwargs)
+    assert children() == []
+
+
+def test_an_env_without_a_spec_is_refused_for_actor_processes():
+    from helpers import RecallEnv
+
+    with pytest.raises(ValueError, match=r"actors='processes' needs an env id or an env made by gym\.make"):
+        VMPO("LstmPolicy", RecallEnv(), actors="processes")
+
+
+def test_ray_missing_names_the_extra(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: real(name, *a) if name != "ray" else None
+    )
+    with pytest.raises(ImportError, match=r"sb3-ald\[ray\]"):
+        ALD("LstmPolicy", "IMaze-9-v0", actors="ray")
+
+
+# ---------------------------------------------------------------------- Ray
+@pytest.fixture(scope="module")
+def ray_cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+class KillRayActor(BaseCallback):
+    def __init__(self, after: int) -> None:
+        super().__init__()
+        self.after, self.handles = after, None
+
+    def _on_step(self) -> bool:
+        if self.handles is None and self.num_timesteps > self.after:
+            import ray
+
+            self.handles = self.model._actor_pool.handles
+            ray.kill(self.handles[0])
+        return True
+
+
+def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog):
+    model = make_ald(n_envs=2, actors="ray")
+    kill = KillRayActor(after=300)
+    with caplog.at_level(logging.WARNING, logger="sb3_ald"):
+        model.learn(2000, callback=kill)
+    assert model.num_timesteps >= 2000 and model._n_updates > 0
+    assert "actor 0 died" in caplog.text
+    for handle in kill.handles:  # the pool's actors at the time of the kill, and their replacement
+        with pytest.raises(ray_cluster.exceptions.RayActorError):
+            ray_cluster.get(handle.__ray_ready__.remote(), timeout=30)
+    assert worker_threads() == []
