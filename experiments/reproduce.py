@@ -10,6 +10,11 @@ wall-clock to the success threshold, actor SPS and learner idle per method: the 
 table) and two figures: ``comparison.png`` (success against env steps and against wall-clock, mean
 and range over seeds) and ``seeds.png`` (one line per seed).
 
+``--actors processes`` (or ``ray``) runs every method on the actor pool instead: ``--n-actors``
+actor processes at batch 1, each with its own env and actor copy, as in the paper; results go to
+``experiments/results/<env>-<actors>/``. ``--time-limit`` stops a run that has not reached the threshold
+after that many seconds (the GTrXL baseline's batch-1 actors are slow).
+
 Presets: ``paper`` runs each method's ``experiments/<file>.yml`` (appendix A: 30 actors in subprocesses,
 batch 64, lr 1e-4, GTrXL d 256, N_D 8), ``cpu`` its ``<file>_cpu.yml``, what two cores train in minutes
 (32 envs stepped in-process, batch 32, lr 1e-3, GTrXL d 64, N_D 1 at DpRL 2: seed 0 reached 0.9 success in
@@ -37,6 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_ald  # noqa: F401
 from envs.bench import machine
+from sb3_ald.actor_pool import ACTOR_KINDS, start_method_server
 from sb3_ald.ald import ALD
 from sb3_ald.vmpo import VMPO
 
@@ -60,17 +66,26 @@ def hyperparams(algo: str, preset: str, env_id: str) -> dict[str, Any]:
     return yaml.safe_load((EXPERIMENTS / f"{FILES[algo][1]}{suffix}.yml").read_text())[env_id]
 
 
-def build(algo: str, env: Any, params: dict[str, Any], seed: int) -> VMPO:
+def build(algo: str, env: Any, params: dict[str, Any], seed: int, **overrides: Any) -> VMPO:
     kwargs = {k: v for k, v in params.items() if k not in ("n_envs", "n_timesteps")}
-    return FILES[algo][0](env=env, seed=seed, **kwargs)
+    return FILES[algo][0](env=env, seed=seed, **{**kwargs, **overrides})
 
 
 class Curve(BaseCallback):
     """Records the learning curve after each rollout, prints progress, stops after the threshold."""
 
-    def __init__(self, name: str, threshold: float, patience: int, print_every: int = 100_000) -> None:
+    def __init__(
+        self,
+        name: str,
+        threshold: float,
+        patience: int,
+        time_limit: float | None = None,
+        print_every: int = 100_000,
+    ) -> None:
         super().__init__()
         self.name, self.threshold, self.patience, self.print_every = name, threshold, patience, print_every
+        self.time_limit = time_limit
+        self.timed_out = False
         self.rows: list[tuple[int, float, float, float]] = []
         self.reached: tuple[int, float] | None = None
 
@@ -95,6 +110,9 @@ class Curve(BaseCallback):
             )
 
     def _on_step(self) -> bool:
+        if self.time_limit is not None and time.perf_counter() - self.began > self.time_limit:
+            self.timed_out = self.reached is None
+            return False
         return self.reached is None or self.num_timesteps < self.reached[0] + self.patience
 
 
@@ -102,11 +120,15 @@ def run(algo: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     params = hyperparams(algo, args.preset, args.env)
     if algo == "ald" and args.target_dprl is not None:
         params["target_dprl"] = args.target_dprl
-    # In-process envs for the CPU preset: these envs take microseconds, subprocess pipes far more.
-    vec_env_cls = DummyVecEnv if args.preset == "cpu" else SubprocVecEnv
-    env = make_vec_env(args.env, n_envs=params["n_envs"], seed=seed, vec_env_cls=vec_env_cls)
-    model = build(algo, env, params, seed)
-    curve = Curve(f"{algo} seed {seed}", args.threshold, args.patience)
+    if args.actors == "vecenv":
+        # In-process envs for the CPU preset: these envs take microseconds, subprocess pipes far more.
+        vec_env_cls = DummyVecEnv if args.preset == "cpu" else SubprocVecEnv
+        env = make_vec_env(args.env, n_envs=params["n_envs"], seed=seed, vec_env_cls=vec_env_cls)
+        model = build(algo, env, params, seed)
+    else:
+        n_actors = args.n_actors or params["n_envs"]
+        model = build(algo, args.env, params, seed, actors=args.actors, n_envs=n_actors)
+    curve = Curve(f"{algo} seed {seed}", args.threshold, args.patience, args.time_limit)
     began = time.perf_counter()
     try:
         model.learn(args.steps, callback=curve)
@@ -117,7 +139,7 @@ def run(algo: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         writer = csv.writer(f)
         writer.writerow(["env_steps", "wall_s", "return", "success"])
         writer.writerows(curve.rows)
-    acting, learning = model._acting_time, model._learner.work
+    acting, learner = model._acting_time, model._learner
     result = {
         "algo": algo,
         "seed": seed,
@@ -125,8 +147,13 @@ def run(algo: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         "wall_s": wall,
         "steps_to_threshold": curve.reached and curve.reached[0],
         "wall_s_to_threshold": curve.reached and curve.reached[1],
+        "time_limited": curve.timed_out,
+        # batched acting: env steps per second of acting; an actor pool: per CPU second of one actor
         "actor_sps": acting.total_items / max(acting.total_seconds, 1e-9),
-        "learner_idle": 1.0 - learning.total_seconds / wall,
+        "env_sps": model.num_timesteps / wall,
+        "learner_busy": learner.work.total_seconds / wall,
+        "learner_idle": learner.starved.total_seconds / wall,  # waiting for data
+        "learner_paced": learner.paced.total_seconds / wall,  # ALD: waiting for the distill workers
         "final_success": curve.rows[-1][3] if curve.rows else None,
     }
     print(json.dumps(result), flush=True)
@@ -142,23 +169,30 @@ def table(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
     """The comparison as markdown: medians over seeds (runs that missed the threshold say so)."""
     to = f"to {args.threshold} success"
     lines = [
-        f"| method | env steps {to} | wall-clock s {to} | actor SPS | learner idle |",
-        "|---|---|---|---|---|",
+        f"| method | env steps {to} | wall-clock s {to} | actor SPS | env steps/s | learner idle "
+        "| learner waits for distillation |",
+        "|---|---|---|---|---|---|---|",
     ]
     for algo in args.algos:
         runs = [r for r in results if r["algo"] == algo]
         reached = [r for r in runs if r["steps_to_threshold"] is not None]
+        limit = f" in {args.time_limit:.0f} s" if args.time_limit else ""
         missed = (
-            f" ({len(runs) - len(reached)} of {len(runs)} seeds missed)" if len(reached) < len(runs) else ""
+            f" ({len(runs) - len(reached)} of {len(runs)} seeds missed{limit})"
+            if len(reached) < len(runs)
+            else ""
         )
         steps, wall = (
             _median([r["steps_to_threshold"] for r in runs]),
             _median([r["wall_s_to_threshold"] for r in runs]),
         )
+        paced = _median([r["learner_paced"] for r in runs]) if algo == "ald" else None
         lines.append(
             f"| {LABELS[algo]} | {f'{steps / 1e6:.2f}M' if steps else 'not reached'}{missed} "
             f"| {f'{wall:.0f}' if wall else '-'} | {_median([r['actor_sps'] for r in runs]):,.0f} "
-            f"| {100 * _median([r['learner_idle'] for r in runs]):.0f}% |"
+            f"| {_median([r['env_sps'] for r in runs]):,.0f} "
+            f"| {100 * _median([r['learner_idle'] for r in runs]):.0f}% "
+            f"| {f'{100 * paced:.0f}%' if paced is not None else '-'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -220,14 +254,27 @@ def main(argv: list[str] | None = None) -> None:
         "--patience", type=int, default=100_000, help="env steps to go on after the threshold"
     )
     parser.add_argument("--target-dprl", type=float, help="ALD's DpRL ratio, instead of the preset's")
-    parser.add_argument("--out", type=Path, help="default: experiments/results/<env>")
+    parser.add_argument("--actors", choices=ACTOR_KINDS, default="vecenv", help="who steps the envs")
+    parser.add_argument("--n-actors", type=int, help="actor count of a pool (default: the preset's n_envs)")
+    parser.add_argument("--time-limit", type=float, help="wall-clock seconds at most per run")
+    parser.add_argument(
+        "--out", type=Path, help="default: experiments/results/<env>, or <env>-<actors> with an actor pool"
+    )
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
-    args.out = args.out or Path("experiments/results") / args.env
+    pool = "" if args.actors == "vecenv" else f"-{args.actors}"
+    args.out = args.out or Path("experiments/results") / f"{args.env}{pool}"
     args.out.mkdir(parents=True, exist_ok=True)
     args.seed_list = list(range(args.seeds))
     if args.preset == "cpu":
         th.set_num_threads(1)  # two cores: intra-op threads only contend with the worker threads
+    if args.actors == "processes":
+        start_method_server()
+    if args.actors == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(include_dashboard=False)  # a local cluster of this machine's CPUs
 
     results = [run(algo, seed, args) for algo in args.algos for seed in args.seed_list]
     summary = {
@@ -235,6 +282,8 @@ def main(argv: list[str] | None = None) -> None:
         "machine": machine(),
         "command": "python experiments/reproduce.py " + " ".join(argv),
         "preset": args.preset,
+        "actors": args.actors,
+        "n_actors": args.n_actors,
         "hyperparams": {algo: hyperparams(algo, args.preset, args.env) for algo in args.algos},
         "threshold": args.threshold,
         "runs": results,

@@ -6,8 +6,9 @@ the main process one :class:`~sb3_ald.actor.Trajectory` at a time and take param
 state dicts with a version.
 
 Nothing here takes a lock another process could die holding: an actor killed at any moment
-(kill -9) can only break its own pipe. Each actor has its own pipe, a flow-control count (at most
-``max_in_flight`` trajectories it sent that the main process has not taken) and a step counter;
+(kill -9) can only break its own pipe. Each actor has its own pipe, its own credits (a semaphore:
+at most ``_MAX_IN_FLIGHT`` trajectories it sent that the main process has not taken; waiting on it
+costs no CPU) and a step counter;
 parameters sit in shared memory behind a sequence counter, so readers never block the writer.
 A dead actor is reported and replaced, up to ``max_restarts`` replacements in all.
 """
@@ -34,6 +35,7 @@ logger = logging.getLogger("sb3_ald")
 
 ACTOR_KINDS = ("vecenv", "processes", "ray")
 _MAX_IN_FLIGHT = 2
+_CREDIT_WAIT_S = 0.2
 _STOP_GRACE_S = 5.0
 
 
@@ -137,20 +139,28 @@ class SharedParameters:
 
 
 class _Control:
-    """Per-actor shared counters (no locks): trajectories sent and taken, env steps stepped; a stop flag."""
+    """Shared without locks: a stop flag and each actor's count of env steps stepped."""
 
     def __init__(self, n_actors: int, ctx: Any) -> None:
         self.stop = ctx.RawValue("b", 0)
-        self.sent = ctx.RawArray("q", n_actors)
-        self.taken = ctx.RawArray("q", n_actors)
         self.stepped = ctx.RawArray("q", n_actors)
+
+
+def start_method_server() -> None:
+    """Start the forkserver now rather than in the first ``learn()`` (it imports torch, about 2 s, once
+    per Python process); benchmarks call it so that no method's wall-clock pays for it."""
+    if _context().get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
 
 
 def _context() -> Any:
     """forkserver where the platform has it (actors fork from a server that imported torch once)."""
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["sb3_ald.actor_pool"])
+        # building a policy's optimizer imports torch._dynamo (about 1 s): do it once, in the server
+        ctx.set_forkserver_preload(["sb3_ald.actor_pool", "torch._dynamo"])
         return ctx
     return mp.get_context("spawn")
 
@@ -162,10 +172,11 @@ def _actor_main(
     seed: int,
     params: SharedParameters,
     control: _Control,
+    credits: Any,
     conn: Connection,
     main_pid: int,
 ) -> None:
-    """An actor process: step, send, and wait when ``_MAX_IN_FLIGHT`` trajectories are untaken."""
+    """An actor process: step, and send when it has a credit (the main process returns them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     actor: ActorLoop | None = None
     stepped = control.stepped
@@ -181,11 +192,9 @@ def _actor_main(
         while running():
             params.read_into(actor)
             trajectory = actor.rollout(count_step)
-            while control.sent[actor_id] - control.taken[actor_id] >= _MAX_IN_FLIGHT:
+            while not credits.acquire(timeout=_CREDIT_WAIT_S):
                 if not running():
                     return
-                time.sleep(0.001)
-            control.sent[actor_id] += 1
             conn.send(trajectory)
     except Exception:
         # no actor means it could not be built: nothing was stepped
@@ -215,6 +224,7 @@ class ProcessActorPool(ActorPool):
         self._control = _Control(self.n_actors, self._ctx)
         self._processes: list[Any] = [None] * self.n_actors
         self._conns: list[Connection | None] = [None] * self.n_actors
+        self._credits: list[Any] = [None] * self.n_actors
         self._received = np.zeros(self.n_actors, np.int64)  # env steps taken from each slot
         self._ready: deque[Trajectory] = deque()
         for actor_id in range(self.n_actors):
@@ -227,6 +237,7 @@ class ProcessActorPool(ActorPool):
 
     def _launch(self, actor_id: int) -> None:
         reader, writer = self._ctx.Pipe(duplex=False)
+        self._credits[actor_id] = self._ctx.Semaphore(_MAX_IN_FLIGHT)  # a fresh one: the dead held some
         process = self._ctx.Process(
             target=_actor_main,
             args=(
@@ -236,6 +247,7 @@ class ProcessActorPool(ActorPool):
                 self._actor_seed(actor_id),
                 self._params,
                 self._control,
+                self._credits[actor_id],
                 writer,
                 os.getpid(),
             ),
@@ -249,7 +261,6 @@ class ProcessActorPool(ActorPool):
     def _replace(self, actor_id: int) -> None:
         self._reap(actor_id)
         # What the dead actor stepped but never sent is lost; its successor starts the count afresh.
-        self._control.taken[actor_id] = self._control.sent[actor_id]
         self._received[actor_id] = self._control.stepped[actor_id]
         self._launch(actor_id)
 
@@ -290,7 +301,7 @@ class ProcessActorPool(ActorPool):
             lost = self._control.stepped[actor_id] - int(self._received[actor_id])
             self._failed(actor_id, message.error, lost)
             return
-        self._control.taken[actor_id] += 1
+        self._credits[actor_id].release()
         self._received[actor_id] += message.n_steps
         self._ready.append(message)
 

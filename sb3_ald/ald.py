@@ -240,6 +240,7 @@ class ALD(VMPO):
             self.logger.record(key, value)
         _, distill_sps, _ = self._distiller.work.pop()
         self.logger.record("time/distill_sps", distill_sps)
+        self.logger.record("time/learner_paced", self._learner.paced.pop()[2])  # waiting for distillation
         self.logger.record("train/dprl_ratio", self._dprl() if self._learner.work.total_items else 0.0)
         super().dump_logs(iteration)
 

@@ -31,7 +31,7 @@ class Learner:
     :param batch_size: trajectories per update.
     :param queue_size: rollouts the queue holds before producers block (asynchronous mode).
     :param after_update: called after each update, outside the timed work (e.g. to pace against
-        other workers, which counts as idle).
+        other workers); its time is counted apart, in ``paced``.
     """
 
     def __init__(
@@ -51,6 +51,8 @@ class Learner:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.work = Throughput()  # agent steps trained, and time spent preparing and updating
+        self.starved = Throughput()  # time the thread waited on an empty queue: idle for want of data
+        self.paced = Throughput()  # time spent in after_update
 
     # Inline use
     def feed(self, rollout: TrajectoryBatch) -> None:
@@ -63,7 +65,9 @@ class Learner:
             self._update(batch)
             self.work.add(time.perf_counter() - began, batch.n_steps * batch.n_trajectories)
             if self._after_update is not None:
+                began = time.perf_counter()
                 self._after_update()
+                self.paced.add(time.perf_counter() - began)
 
     # Threaded use
     @property
@@ -107,10 +111,13 @@ class Learner:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
+                began = time.perf_counter()
                 try:
                     rollout = self._queue.get(timeout=_POLL_S)
                 except queue.Empty:
                     continue
+                finally:
+                    self.starved.add(time.perf_counter() - began)
                 self.feed(rollout)
         except BaseException as error:  # re-raised in the main thread by check()
             self.error = error

@@ -9,6 +9,7 @@ does not fetch it for every call) and the actor fetches it only when the version
 from __future__ import annotations
 
 import importlib.util
+import time
 from typing import Any
 
 import torch as th
@@ -17,6 +18,7 @@ from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
 from sb3_ald.actor_pool import ActorPool
 
 _IN_FLIGHT = 2
+_STOP_TIMEOUT_S = 10.0
 _INSTALL_HINT = "actors='ray' needs Ray, which is the optional extra sb3-ald[ray]: pip install 'sb3-ald[ray]'"
 
 
@@ -110,11 +112,20 @@ class RayActorPool(ActorPool):
         return message
 
     def stop(self) -> None:
+        """Kill every actor and wait until Ray reports each one dead (``ray.kill`` only asks)."""
         import ray
 
-        for handle in getattr(self, "_handles", []):
-            if handle is not None:
-                ray.kill(handle, no_restart=True)
+        handles = [h for h in getattr(self, "_handles", []) if h is not None]
+        for handle in handles:
+            ray.kill(handle, no_restart=True)
+        deadline = time.monotonic() + _STOP_TIMEOUT_S
+        for handle in handles:
+            while time.monotonic() < deadline:
+                try:
+                    ray.get(handle.__ray_ready__.remote(), timeout=_STOP_TIMEOUT_S)
+                except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+                    break
+                time.sleep(0.01)
         self._handles = [None] * self.n_actors
         self._in_flight = {}
 

@@ -728,7 +728,8 @@ class VMPO(OnPolicyAlgorithm):
         for key, value in self._train_stats.pop().items():
             self.logger.record(key, value)
         actor_sps, _, _ = self._acting_time.pop()
-        _, learner_sps, learner_busy = self._learner.work.pop()
+        _, learner_sps, _ = self._learner.work.pop()
+        _, _, learner_starved = self._learner.starved.pop()
         if self._actor_pool is not None:
             # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
             actor_sps, actor_sps_sum = self._actor_rates.pop()
@@ -739,7 +740,7 @@ class VMPO(OnPolicyAlgorithm):
                 self.logger.record(key, value)
         self.logger.record("time/actor_sps", actor_sps)
         self.logger.record("time/learner_sps", learner_sps)
-        self.logger.record("time/learner_idle", 1.0 - learner_busy)
+        self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         super().dump_logs(iteration)
 

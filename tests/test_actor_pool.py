@@ -3,6 +3,7 @@
 import logging
 import os
 import signal
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -140,23 +141,29 @@ def test_a_pool_replaces_a_killed_actor_and_counts_what_it_lost(caplog):
     pool = ProcessActorPool(spec(), n_actors=2, max_restarts=1, seed=0)
     policy = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
     pool.start(policy.state_dict(), version=1)
+
+    def next_from(actor_id, version):
+        deadline = time.monotonic() + 60  # actors may take seconds to start on a busy machine
+        while time.monotonic() < deadline:
+            trajectory = pool.next(0.1)
+            if trajectory is not None and (trajectory.actor_id, trajectory.version) == (actor_id, version):
+                return trajectory
+        raise AssertionError(f"no trajectory from actor {actor_id} with parameters {version}")
+
     try:
-        trajectories = []
-        while len(trajectories) < 20:
-            if (trajectory := pool.next(5.0)) is not None:
-                trajectories.append(trajectory)
-            if len(trajectories) == 10 and pool.restarts == 0:
-                victim = pool.pids[0]
-                os.kill(victim, signal.SIGKILL)
-                with caplog.at_level(logging.WARNING, logger="sb3_ald"):
-                    while pool.restarts == 0:
-                        pool.next(0.1)
-                pool.publish(policy.state_dict(), version=2)
-        assert pool.restarts == 1 and victim not in pool.pids and len(pool.pids) == 2
-        assert pool.lost_steps >= 0
+        assert next_from(0, 1).incarnation == 0
+        victim = pool.pids[0]
+        os.kill(victim, signal.SIGKILL)
+        with caplog.at_level(logging.WARNING, logger="sb3_ald"):
+            while pool.restarts == 0:
+                pool.next(0.1)
         assert "actor 0 died" in caplog.text and "exit code -9" in caplog.text
-        assert {t.version for t in trajectories[-4:]} == {2}
-        assert {t.actor_id for t in trajectories} == {0, 1}
+        assert victim not in pool.pids and len(pool.pids) == 2
+        # at most the trajectory it was stepping (or holding for want of a credit) is lost
+        assert 0 <= pool.lost_steps <= spec().n_steps
+        pool.publish(policy.state_dict(), version=2)
+        assert next_from(0, 2).incarnation == 1  # the replacement, with the new parameters
+        assert next_from(1, 2).incarnation == 0
     finally:
         pool.stop()
     assert children() == []
