@@ -197,6 +197,13 @@ def table(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def acting(args: argparse.Namespace) -> str:
+    if args.actors == "vecenv":
+        return "batched acting over a VecEnv"
+    n_actors = args.n_actors or "preset's n_envs"
+    return f"{n_actors} {'actor processes' if args.actors == 'processes' else 'Ray actors'} at batch 1"
+
+
 def plot(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
     import matplotlib.pyplot as plt
 
@@ -221,7 +228,9 @@ def plot(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
         ax.set_xlabel(xlabel)
         ax.set_ylabel("success rate (last 100 episodes)")
         ax.legend()
-    fig.suptitle(f"{args.env}, {args.preset} preset: mean and range over {len(args.seed_list)} seeds")
+    fig.suptitle(
+        f"{args.env}, {args.preset} preset, {acting(args)}: mean and range over {len(args.seed_list)} seeds"
+    )
     fig.tight_layout()
     fig.savefig(args.out / "comparison.png", dpi=100)
 

@@ -7,10 +7,9 @@ state dicts with a version.
 
 Nothing here takes a lock another process could die holding: an actor killed at any moment
 (kill -9) can only break its own pipe. Each actor has its own pipe, its own credits (a semaphore:
-at most ``_MAX_IN_FLIGHT`` trajectories it sent that the main process has not taken; waiting on it
-costs no CPU) and a step counter;
-parameters sit in shared memory behind a sequence counter, so readers never block the writer.
-A dead actor is reported and replaced, up to ``max_restarts`` replacements in all.
+at most ``_MAX_IN_FLIGHT`` trajectories sent and not yet taken; waiting on it costs no CPU) and a
+step counter; parameters sit in shared memory behind a sequence counter, so readers never block
+the writer. A dead actor is reported and replaced, up to ``max_restarts`` replacements in all.
 """
 
 from __future__ import annotations
@@ -112,10 +111,6 @@ class SharedParameters:
         self.tensors = {k: v.detach().cpu().clone().share_memory_() for k, v in params.items()}
         self._sequence = ctx.RawValue("q", 0)
         self._version = ctx.RawValue("q", version)
-
-    @property
-    def version(self) -> int:
-        return self._version.value
 
     def write(self, params: dict[str, th.Tensor], version: int) -> None:
         self._sequence.value += 1

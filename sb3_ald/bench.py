@@ -1,4 +1,4 @@
-"""`python -m sb3_ald.bench {actor,learner,distill,envs,all}`: the system's performance figures.
+"""`python -m sb3_ald.bench {actor,learner,distill,envs,pool,all}`: the system's performance figures.
 
 - ``actor``: env steps per second of one actor at batch size 1 (one env, one torch thread,
   ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy and
@@ -6,7 +6,10 @@
 - ``learner``: agent steps per second of the learner runner (inference) and of a learner update
   (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size;
 - ``distill``: agent steps distilled per second by N_D threads on the shared actor;
-- ``envs``: raw env steps per second.
+- ``envs``: raw env steps per second;
+- ``pool``: env steps per second that the main process takes from ``--actors`` LSTM actors at
+  batch 1 on an actor pool, with no learner, on local processes and on a local Ray cluster (when Ray
+  is installed): the engines' overhead, side by side; and each pool's start-up time.
 
 Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
 (and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
@@ -187,16 +190,73 @@ def bench_envs(steps: int, rounds: int) -> dict[str, Any]:
     return {"median_sps": {k: statistics.median(v) for k, v in runs.items()}, "runs_sps": runs}
 
 
+def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[str, Any]:
+    import importlib.util
+
+    from sb3_ald.actor import ActorSpec
+    from sb3_ald.actor_pool import ActorPool, ProcessActorPool, start_method_server
+
+    env = gym.make(env_id)
+    policy = LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-4)
+    spec = ActorSpec(gym.spec(env_id), LstmPolicy, {}, env.observation_space, env.action_space, 20)
+    kinds: dict[str, type[ActorPool]] = {"processes": ProcessActorPool}
+    started_ray = False
+    if importlib.util.find_spec("ray") is not None:
+        import ray
+
+        from sb3_ald.ray_pool import RayActorPool
+
+        if not ray.is_initialized():
+            ray.init(include_dashboard=False, log_to_driver=False)  # this machine's CPUs
+            started_ray = True
+        kinds["ray"] = RayActorPool
+    start_method_server()
+    runs: dict[str, list[float]] = {kind: [] for kind in kinds}
+    startup: dict[str, list[float]] = {kind: [] for kind in kinds}
+    try:
+        for round_ in range(rounds):
+            order = list(kinds)[round_ % len(kinds) :] + list(kinds)[: round_ % len(kinds)]
+            for kind in order:
+                pool = kinds[kind](spec, n_actors, max_restarts=0, seed=round_)
+                began = time.perf_counter()
+                pool.start(policy.state_dict(), version=1)
+                try:
+                    while pool.next(1.0) is None:
+                        pass
+                    startup[kind].append(time.perf_counter() - began)
+                    steps, began = 0, time.perf_counter()
+                    while time.perf_counter() - began < seconds:
+                        if (trajectory := pool.next(0.1)) is not None:
+                            steps += trajectory.n_steps
+                    runs[kind].append(steps / (time.perf_counter() - began))
+                finally:
+                    pool.stop()
+    finally:
+        if started_ray:
+            ray.shutdown()
+    medians = {f"{kind} ({n_actors} actors)": statistics.median(v) for kind, v in runs.items()}
+    result: dict[str, Any] = {
+        "median_sps": medians,
+        "runs_sps": runs,
+        "startup_s": {kind: statistics.median(v) for kind, v in startup.items()},
+    }
+    if "ray" in runs:
+        ratio = statistics.median(runs["processes"]) / statistics.median(runs["ray"])
+        result["ratios"] = {"processes / ray": ratio}
+    return result
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("what", choices=("actor", "learner", "distill", "envs", "all"))
+    parser.add_argument("what", choices=("actor", "learner", "distill", "envs", "pool", "all"))
     parser.add_argument("--env", default="IMaze-9-v0")
     parser.add_argument("--seconds", type=float, default=2.0, help="wall time per candidate per round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8], help="N_D values for distill")
     parser.add_argument("--env-steps", type=int, default=200_000, help="steps per run for envs")
+    parser.add_argument("--actors", type=int, default=8, help="actors for pool")
     parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     args = parser.parse_args(argv)
 
@@ -206,19 +266,22 @@ def main(argv: list[str] | None = None) -> None:
         "learner": lambda: bench_learner(args.env, args.seconds, args.rounds),
         "distill": lambda: bench_distill(args.env, args.seconds * args.rounds, args.workers),
         "envs": lambda: bench_envs(args.env_steps, args.rounds),
+        "pool": lambda: bench_pool(args.env, args.seconds, args.rounds, args.actors),
     }
     chosen = list(benches) if args.what == "all" else [args.what]
     results = {}
     for name in chosen:
         results[name] = benches[name]()
         unit = {"actor": "env steps/s", "learner": "agent steps/s", "distill": "agent steps/s"}.get(
-            name, "steps/s"
+            name, "env steps/s"
         )
         print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {args.env})")
         for key, sps in results[name]["median_sps"].items():
             print(f"  {key:60s} {sps:>12,.0f}")
         for key, ratio in results[name].get("ratios", {}).items():
             print(f"  {key:60s} {ratio:>11.1f}x")
+        for key, seconds in results[name].get("startup_s", {}).items():
+            print(f"  {key + ' start-up (s)':60s} {seconds:>12.1f}")
     if args.out:
         report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), **results}
         args.out.parent.mkdir(parents=True, exist_ok=True)

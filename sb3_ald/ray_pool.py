@@ -4,6 +4,8 @@ Each Ray actor holds an :class:`~sb3_ald.actor.ActorLoop` and answers ``rollout`
 keeps two calls in flight per actor, so an actor steps again while its last trajectory travels.
 A parameter broadcast is one ``ray.put``; each call carries the reference (boxed in a list, so Ray
 does not fetch it for every call) and the actor fetches it only when the version changed.
+An actor whose env raised reports the steps it loses; one killed from outside cannot, so its
+partial trajectory is missing from ``lost_steps``.
 """
 
 from __future__ import annotations

@@ -55,3 +55,12 @@ def test_env_bench_writes_its_table(tmp_path):
     out = tmp_path / "envs.json"
     env_bench_main(["--envs", "IMaze-9-v0", "--steps", "1000", "--repeats", "1", "--out", str(out)])
     assert json.loads(out.read_text())["envs"]["IMaze-9-v0"]["median_sps"] > 0
+
+
+def test_pool_bench_compares_processes_with_ray(tmp_path):
+    out = tmp_path / "pool.json"
+    main(["pool", "--seconds", "0.5", "--rounds", "1", "--actors", "2", "--out", str(out)])
+    pool = json.loads(out.read_text())["pool"]
+    assert set(pool["median_sps"]) == {"processes (2 actors)", "ray (2 actors)"}
+    assert all(v > 0 for v in pool["median_sps"].values())
+    assert pool["ratios"]["processes / ray"] > 0 and all(s > 0 for s in pool["startup_s"].values())

@@ -34,3 +34,20 @@ def test_reproduce_writes_curves_table_and_figures(tmp_path):
     table = (tmp_path / "table.md").read_text()
     assert all(label in table for label in ("ALD", "LSTM", "GTrXL", "Asymm. AC"))
     assert (tmp_path / "comparison.png").stat().st_size > 0 and (tmp_path / "seeds.png").stat().st_size > 0
+
+
+def test_reproduce_on_actor_processes_reports_the_pool_columns(tmp_path):
+    reproduce = load_reproduce()
+    threads = th.get_num_threads()
+    try:
+        args = "--algos ald vmpo-gtrxl --steps 3000 --seeds 1 --actors processes --n-actors 2 --time-limit 60"
+        reproduce.main([*args.split(), "--out", str(tmp_path)])
+    finally:
+        th.set_num_threads(threads)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["actors"] == "processes" and summary["n_actors"] == 2
+    for run in summary["runs"]:
+        assert run["env_steps"] >= 3000 and run["actor_sps"] > 0 and run["env_sps"] > 0
+        assert 0 <= run["learner_idle"] <= 1 and 0 <= run["learner_paced"] <= 1
+    table = (tmp_path / "table.md").read_text()
+    assert "learner waits for distillation" in table and "GTrXL" in table

@@ -91,3 +91,17 @@ def test_vmpo_baseline_in_subprocess_envs(tmp_path):
     args = ["--algo", "vmpo", "--env", "IMaze-9-v0", "-conf", conf, "-n", "600", "-f", str(tmp_path)]
     zoo("train", *args, "--vec-env", "subproc", "-params", "n_envs:2", "batch_size:2", cwd=tmp_path)
     assert (tmp_path / "vmpo" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
+
+
+def test_train_runs_on_actor_processes(tmp_path):
+    """`actors` is a hyperparameter like any other: rl-zoo3's n_envs envs become that many actors."""
+    zoo(
+        "train",
+        *ALD_ON_IMAZE,
+        *ALD_CPU,
+        *"-n 2000 --seed 1".split(),
+        *["-f", str(tmp_path)],
+        *["-params", "n_envs:2", "batch_size:4", "actors:'processes'"],
+        cwd=tmp_path,
+    )
+    assert (tmp_path / "ald" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
