@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -30,7 +32,8 @@ def test_readme_pictures_exist():
         assert (ROOT / picture).is_file(), picture
 
 
-def test_readme_shows_the_committed_comparison_table():
-    table = (ROOT / "experiments" / "results" / "IMaze-9-v0" / "table.md").read_text()
+@pytest.mark.parametrize("results", ["IMaze-9-v0", "IMaze-9-v0-processes", "IMaze-9-v0-ray"])
+def test_readme_shows_the_committed_comparison_tables(results):
+    table = (ROOT / "experiments" / "results" / results / "table.md").read_text()
     readme = (ROOT / "README.md").read_text()
     assert all(line in readme for line in table.splitlines())
