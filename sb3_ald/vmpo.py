@@ -82,7 +82,7 @@ class VMPO(OnPolicyAlgorithm):
     :param batch_size: trajectories per learner update.
     :param gamma: discount factor.
     :param n_envs: envs to build when ``env`` is an id (the paper's N_A); with an actor pool, the
-        number of actors (a VecEnv passed as ``env`` gives its own count).
+        number of actors (a VecEnv of several envs as ``env``, as rl-zoo3 passes, gives its count).
     :param vec_env_cls: VecEnv class for an env id.
     :param target_update_interval: K_L, learner updates between refreshes of the target (acting) copy.
     :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1);
@@ -181,12 +181,8 @@ class VMPO(OnPolicyAlgorithm):
         if actors != "vecenv":
             if vec_env_cls is not None:
                 raise ValueError(f"vec_env_cls applies to actors='vecenv' only, got actors={actors!r}")
-            if isinstance(env, VecEnv):
-                self.n_actors = env.num_envs
-            if isinstance(env, str) or (isinstance(env, VecEnv) and env.num_envs > 1):
-                env = _main_process_env(_env_spec(env, actors), seed)
-            elif env is not None:
-                _env_spec(env, actors)  # refuse an env the actors could not make
+            if env is not None:
+                env, self.n_actors = _pool_env(env, actors, n_envs, seed)
         elif isinstance(env, str):
             # The spec, not the id: subprocesses need not have imported whatever registered the id.
             spec = gym.spec(env)
@@ -320,6 +316,8 @@ class VMPO(OnPolicyAlgorithm):
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         _check_action_space(env.action_space, self)
+        if self.actors != "vecenv":
+            env, self.n_actors = _pool_env(env, self.actors, self.n_actors, self.seed)
         super().set_env(env, force_reset)
         self._acting_state = None
 
@@ -360,6 +358,10 @@ class VMPO(OnPolicyAlgorithm):
     def _setup_learn(
         self, total_timesteps: int, callback: MaybeCallback, *args: Any
     ) -> tuple[int, BaseCallback]:
+        if self.actors != "vecenv" and self.env is not None and self.env.num_envs > 1:
+            # load(path, env) hands a VecEnv to the constructor before it knows of the pool
+            self.env, self.n_actors = _pool_env(self.env, self.actors, self.n_actors, self.seed)
+            self.n_envs = 1
         result = super()._setup_learn(total_timesteps, callback, *args)
         n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
         if self._acting_state is None or len(self._runner_states) != n_envs:
@@ -765,9 +767,17 @@ def _env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
     return dataclasses.replace(spec, additional_wrappers=wrappers)
 
 
-def _main_process_env(spec: gym.envs.registration.EnvSpec, seed: int | None) -> VecEnv:
-    """The one env an actor pool leaves in the main process: spaces, ``get_env()``, callbacks."""
-    return make_vec_env(lambda: gym.make(spec), n_envs=1, seed=seed, vec_env_cls=DummyVecEnv)
+def _pool_env(env: GymEnv | str, actors: str, n_actors: int, seed: int | None) -> tuple[GymEnv, int]:
+    """The env an actor pool leaves in the main process (spaces, ``get_env()``, what callbacks see: one
+    env), and the number of actors: ``n_actors``, or as many as a VecEnv's envs."""
+    spec = _env_spec(env, actors)  # refuses an env the actors could not make
+    if isinstance(env, VecEnv):
+        if env.num_envs == 1:
+            return env, n_actors
+        n_actors = env.num_envs
+    elif not isinstance(env, str):
+        return env, n_actors
+    return make_vec_env(lambda: gym.make(spec), n_envs=1, seed=seed, vec_env_cls=DummyVecEnv), n_actors
 
 
 def _close_env(env: VecEnv) -> None:

@@ -4,6 +4,7 @@ import logging
 import os
 import signal
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -187,6 +188,7 @@ def test_processes_learn_with_sb3_semantics(tmp_path):
     assert (tmp_path / "evaluations.npz").exists() and (tmp_path / "ald_600_steps.zip").exists()
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in (
+        "rollout/success_rate",
         "time/actor_sps",
         "time/actor_sps_sum",
         "train/policy_lag",
@@ -337,7 +339,14 @@ def test_ray_missing_names_the_extra(monkeypatch):
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # Ray's workers import the test envs' module too
+    tests = str(Path(__file__).resolve().parent)
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": tests}},
+    )
     yield ray
     ray.shutdown()
 
@@ -367,3 +376,27 @@ def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog)
         with pytest.raises(ray_cluster.exceptions.RayActorError):
             ray_cluster.get(handle.__ray_ready__.remote(), timeout=30)
     assert worker_threads() == []
+
+
+def test_ray_actors_that_keep_failing_stop_learn_with_their_error(ray_cluster):
+    env = gym.make(FAILING_ID, fail_at=5)
+    model = VMPO(
+        "LstmPolicy", env, n_envs=2, n_steps=8, batch_size=4, seed=0, actors="ray", max_actor_restarts=1
+    )
+    with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=1.*FailingRecallEnv broke on purpose"):
+        model.learn(5000)
+    assert worker_threads() == []
+
+
+def test_a_vec_env_of_several_envs_becomes_that_many_actors(tmp_path):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = make_ald(env=make_vec_env("IMaze-9-v0", n_envs=3), n_envs=2)
+    assert model.n_actors == 3 and model.get_env().num_envs == 1
+    model.save(tmp_path / "ald")
+    loaded = ALD.load(tmp_path / "ald", env=make_vec_env("IMaze-9-v0", n_envs=4))
+    loaded.learn(200)
+    assert loaded.n_actors == 4 and loaded.get_env().num_envs == 1
+    loaded.set_env(make_vec_env("IMaze-9-v0", n_envs=2))
+    assert loaded.n_actors == 2 and loaded.get_env().num_envs == 1
+    assert children() == []
