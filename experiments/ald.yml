@@ -3,10 +3,12 @@
 # Adam lr 1e-4, gamma 0.99, K_L = target_update_interval 10; LSTM 32 (I-Maze) / 128 (Meta-Fetch);
 # GTrXL d 256, 8 heads x 32, memory 64, 2 layers (I-Maze 9) / 4 (I-Maze 15, Meta-Fetch).
 # It needs far more than two CPU cores; ald_cpu.yml is the preset that trains on two cores in minutes.
+# actors: processes runs each of the N_A actors in its own process at batch 1, as in the paper.
 
 IMaze-9-v0:
   policy: LstmPolicy
   n_envs: 30
+  actors: processes
   n_timesteps: !!float 1e7
   n_steps: 20
   batch_size: 64
@@ -24,6 +26,7 @@ IMaze-9-v0:
 IMaze-15-v0:
   policy: LstmPolicy
   n_envs: 30
+  actors: processes
   n_timesteps: !!float 1e7
   n_steps: 20
   batch_size: 64
@@ -41,6 +44,7 @@ IMaze-15-v0:
 MetaFetch-3-v0:
   policy: LstmPolicy
   n_envs: 30
+  actors: processes
   n_timesteps: !!float 1e7
   n_steps: 20
   batch_size: 64
@@ -58,6 +62,7 @@ MetaFetch-3-v0:
 MetaFetch-4-v0:
   policy: LstmPolicy
   n_envs: 30
+  actors: processes
   n_timesteps: !!float 1e7
   n_steps: 20
   batch_size: 64

@@ -15,10 +15,11 @@ actor processes at batch 1, each with its own env and actor copy, as in the pape
 ``experiments/results/<env>-<actors>/``. ``--time-limit`` stops a run that has not reached the threshold
 after that many seconds (the GTrXL baseline's batch-1 actors are slow).
 
-Presets: ``paper`` runs each method's ``experiments/<file>.yml`` (appendix A: 30 actors in subprocesses,
-batch 64, lr 1e-4, GTrXL d 256, N_D 8), ``cpu`` its ``<file>_cpu.yml``, what two cores train in minutes
-(32 envs stepped in-process, batch 32, lr 1e-3, GTrXL d 64, N_D 1 at DpRL 2: seed 0 reached 0.9 success in
-47 s at DpRL 2, 69 s at DpRL 4), with one torch thread per op (threads contend on two cores otherwise).
+Presets: ``paper`` runs each method's ``experiments/<file>.yml`` (appendix A: 30 actor processes at
+batch 1, batch 64, lr 1e-4, GTrXL d 256, N_D 8), ``cpu`` its ``<file>_cpu.yml``, what two cores train
+in minutes (32 envs stepped in-process, batch 32, lr 1e-3, GTrXL d 64, N_D 1 at DpRL 2: seed 0 reached
+0.9 success in 47 s at DpRL 2, 69 s at DpRL 4), with one torch thread per op (threads contend on two
+cores otherwise). ``--actors`` overrides the files' choice of actors.
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def run(algo: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         # In-process envs for the CPU preset: these envs take microseconds, subprocess pipes far more.
         vec_env_cls = DummyVecEnv if args.preset == "cpu" else SubprocVecEnv
         env = make_vec_env(args.env, n_envs=params["n_envs"], seed=seed, vec_env_cls=vec_env_cls)
-        model = build(algo, env, params, seed)
+        model = build(algo, env, params, seed, actors="vecenv")
     else:
         n_actors = args.n_actors or params["n_envs"]
         model = build(algo, args.env, params, seed, actors=args.actors, n_envs=n_actors)
@@ -263,7 +264,9 @@ def main(argv: list[str] | None = None) -> None:
         "--patience", type=int, default=100_000, help="env steps to go on after the threshold"
     )
     parser.add_argument("--target-dprl", type=float, help="ALD's DpRL ratio, instead of the preset's")
-    parser.add_argument("--actors", choices=ACTOR_KINDS, default="vecenv", help="who steps the envs")
+    parser.add_argument(
+        "--actors", choices=ACTOR_KINDS, help="who steps the envs (default: the experiment files' actors)"
+    )
     parser.add_argument("--n-actors", type=int, help="actor count of a pool (default: the preset's n_envs)")
     parser.add_argument("--time-limit", type=float, help="wall-clock seconds at most per run")
     parser.add_argument(
@@ -271,6 +274,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
+    if args.actors is None:  # the paper preset runs actor processes, the CPU preset batched acting
+        kinds = {hyperparams(algo, args.preset, args.env).get("actors", "vecenv") for algo in args.algos}
+        args.actors = kinds.pop() if len(kinds) == 1 else "vecenv"
     pool = "" if args.actors == "vecenv" else f"-{args.actors}"
     args.out = args.out or Path("experiments/results") / f"{args.env}{pool}"
     args.out.mkdir(parents=True, exist_ok=True)

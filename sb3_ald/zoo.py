@@ -3,6 +3,10 @@
 rl-zoo3 cannot register an algorithm through ``--gym-packages``, so these entry points add ours to
 its table before handing over to it. Without ``-conf``, ``--algo ald`` / ``--algo vmpo`` read the
 paper's settings from ``experiments/<algo>.yml`` when the repository is at hand.
+
+rl-zoo3 divides ``--eval-freq`` and ``--save-freq`` by ``n_envs`` because a VecEnv's callbacks run
+once per ``n_envs`` env steps; with an actor pool (``actors`` other than ``"vecenv"``) they run once per
+env step, so for those runs the frequencies are left in env steps.
 """
 
 from __future__ import annotations
@@ -10,7 +14,9 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import rl_zoo3.exp_manager
 import rl_zoo3.utils
 
 import sb3_ald  # noqa: F401  (registers the environments)
@@ -22,6 +28,31 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 def register_algorithms() -> None:
     rl_zoo3.utils.ALGOS.update(ald=ALD, vmpo=VMPO)
+    _callback_frequencies_in_env_steps_with_a_pool()
+
+
+def _callback_frequencies_in_env_steps_with_a_pool() -> None:
+    manager = rl_zoo3.exp_manager.ExperimentManager
+    if getattr(manager, "_sb3_ald_pool_aware", False):
+        return
+    preprocess, create_callbacks = manager._preprocess_hyperparams, manager.create_callbacks
+
+    def _preprocess_hyperparams(self: Any, hyperparams: dict[str, Any]) -> Any:
+        self._sb3_ald_pool = hyperparams.get("actors", "vecenv") != "vecenv"
+        return preprocess(self, hyperparams)
+
+    def _create_callbacks(self: Any) -> None:
+        n_envs = self.n_envs
+        if getattr(self, "_sb3_ald_pool", False):
+            self.n_envs = 1  # what create_callbacks divides the frequencies by
+        try:
+            create_callbacks(self)
+        finally:
+            self.n_envs = n_envs
+
+    manager._preprocess_hyperparams = _preprocess_hyperparams
+    manager.create_callbacks = _create_callbacks
+    manager._sb3_ald_pool_aware = True
 
 
 def _with_default_config(argv: list[str]) -> list[str]:

@@ -39,6 +39,7 @@ def test_entry_builds_its_model(name, preset, env_id, hyperparams):
     assert type(model.policy) is policy_class
     paper = preset == ""
     assert hyperparams["n_envs"] == (30 if paper else 32)
+    assert model.actors == ("processes" if paper else "vecenv")  # the paper's actors: batch-1 processes
     assert model.batch_size == (64 if paper else 32) and model.n_steps == 20
     assert model.learning_rate == (1e-4 if paper else 1e-3) and model.gamma == 0.99
     lstm = getattr(model.policy, "lstm_hidden_size", None)

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,15 +94,18 @@ def test_vmpo_baseline_in_subprocess_envs(tmp_path):
     assert (tmp_path / "vmpo" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
 
 
-def test_train_runs_on_actor_processes(tmp_path):
-    """`actors` is a hyperparameter like any other: rl-zoo3's n_envs envs become that many actors."""
+def test_train_runs_on_actor_processes_with_frequencies_in_env_steps(tmp_path):
+    """`actors` is a hyperparameter like any other: rl-zoo3's n_envs envs become that many actors,
+    and --eval-freq still counts env steps although on_step now runs once per env step."""
     zoo(
         "train",
         *ALD_ON_IMAZE,
         *ALD_CPU,
-        *"-n 2000 --seed 1".split(),
+        *"-n 3000 --seed 1 --eval-freq 1000 --eval-episodes 2".split(),
         *["-f", str(tmp_path)],
         *["-params", "n_envs:2", "batch_size:4", "actors:'processes'"],
         cwd=tmp_path,
     )
-    assert (tmp_path / "ald" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
+    run = tmp_path / "ald" / "IMaze-9-v0_1"
+    assert (run / "IMaze-9-v0.zip").is_file()
+    assert list(np.load(run / "evaluations.npz")["timesteps"]) == [1000, 2000, 3000]
