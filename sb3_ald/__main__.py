@@ -12,6 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from envs import ENV_IDS
+from sb3_ald.actor_pool import ACTOR_KINDS
 from sb3_ald.ald import ALD
 
 
@@ -24,9 +25,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--save", default="ald_model", help="where to save the model (an SB3 zip)")
     parser.add_argument("--tensorboard-log", default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--actors", choices=ACTOR_KINDS, default="vecenv", help="who steps the envs")
+    parser.add_argument("--n-envs", type=int, default=30, help="envs, or actors with an actor pool")
     args = parser.parse_args(argv)
 
-    model = ALD("LstmPolicy", args.env, tensorboard_log=args.tensorboard_log, seed=args.seed, verbose=1)
+    model = ALD(
+        "LstmPolicy",
+        args.env,
+        n_envs=args.n_envs,
+        actors=args.actors,
+        tensorboard_log=args.tensorboard_log,
+        seed=args.seed,
+        verbose=1,
+    )
     try:
         model.learn(args.steps, progress_bar=True)
         model.save(args.save)
