@@ -46,6 +46,11 @@ def make_ald(n_envs: int = 2, **kwargs) -> ALD:
     return ALD("LstmPolicy", kwargs.pop("env", "IMaze-9-v0"), n_envs=n_envs, **kwargs)
 
 
+def make_vmpo(policy: str = "LstmPolicy", env="IMaze-9-v0", **kwargs) -> VMPO:
+    kwargs = {"n_envs": 2, "n_steps": 8, "batch_size": 4, "seed": 0, "actors": "processes", **kwargs}
+    return VMPO(policy, env, **kwargs)
+
+
 class Steps(BaseCallback):
     """Records what each on_step call sees."""
 
@@ -204,17 +209,7 @@ def test_processes_learn_with_sb3_semantics(tmp_path):
 
 @pytest.mark.parametrize("policy, policy_kwargs", [("LstmPolicy", {}), ("GTrXLPolicy", SMALL_GTRXL)])
 def test_vmpo_baselines_run_on_actor_processes(policy, policy_kwargs):
-    model = VMPO(
-        policy,
-        "IMaze-9-v0",
-        n_envs=2,
-        n_steps=8,
-        batch_size=4,
-        seed=0,
-        actors="processes",
-        policy_kwargs=policy_kwargs,
-        target_update_interval=1,
-    )
+    model = make_vmpo(policy, policy_kwargs=policy_kwargs, target_update_interval=1)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     model.learn(800)
     assert model._n_updates > 0 and model._pool_version > 0
@@ -243,7 +238,7 @@ def test_a_killed_actor_is_replaced_and_training_goes_on(caplog):
 
 def test_an_env_that_raises_once_is_replaced(tmp_path, caplog):
     env = gym.make(FAILING_ID, fail_at=30, once=str(tmp_path / "failed"))
-    model = VMPO("LstmPolicy", env, n_envs=2, n_steps=8, batch_size=4, seed=0, actors="processes")
+    model = make_vmpo(env=env)
     with caplog.at_level(logging.WARNING, logger="sb3_ald"):
         model.learn(1000)
     assert (tmp_path / "failed").exists() and model.num_timesteps >= 1000
@@ -252,19 +247,7 @@ def test_an_env_that_raises_once_is_replaced(tmp_path, caplog):
 
 
 def test_actors_that_keep_failing_stop_learn_with_their_error():
-    env = gym.make(FAILING_ID, fail_at=5)
-    model = ALD(
-        "LstmPolicy",
-        env,
-        n_envs=2,
-        n_steps=8,
-        batch_size=4,
-        seed=0,
-        actors="processes",
-        learner_policy_kwargs=SMALL_GTRXL,
-        n_distill_workers=1,
-        max_actor_restarts=2,
-    )
+    model = make_ald(env=gym.make(FAILING_ID, fail_at=5), max_actor_restarts=2)
     with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=2.*FailingRecallEnv broke on purpose"):
         model.learn(5000)
     assert children() == [] and worker_threads() == []
@@ -379,10 +362,7 @@ def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog)
 
 
 def test_ray_actors_that_keep_failing_stop_learn_with_their_error(ray_cluster):
-    env = gym.make(FAILING_ID, fail_at=5)
-    model = VMPO(
-        "LstmPolicy", env, n_envs=2, n_steps=8, batch_size=4, seed=0, actors="ray", max_actor_restarts=1
-    )
+    model = make_vmpo(env=gym.make(FAILING_ID, fail_at=5), actors="ray", max_actor_restarts=1)
     with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=1.*FailingRecallEnv broke on purpose"):
         model.learn(5000)
     assert worker_threads() == []
