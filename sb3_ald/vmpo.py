@@ -16,7 +16,6 @@ per env step.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import threading
 import time
 from typing import Any, ClassVar, TypeVar
@@ -28,15 +27,14 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 from torch import nn
 
-from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
-from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool, ProcessActorPool
+from sb3_ald.actor import Trajectory
+from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.learner import Learner
 from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
@@ -48,12 +46,12 @@ from sb3_ald.policies import (
     index_state,
     sample_actions,
 )
-from sb3_ald.ray_pool import RayActorPool, check_ray_installed
+from sb3_ald.pool_acting import PoolActing, pool_env
+from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.stats import ActorRates, MetricMeans, Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 _ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
-_POOL_POLL_S = 0.05
 
 
 class VMPODuals(nn.Module):
@@ -70,7 +68,7 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> None:
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
-class VMPO(OnPolicyAlgorithm):
+class VMPO(PoolActing, OnPolicyAlgorithm):
     """V-MPO (Song et al., 2019) with V-trace (Espeholt et al., 2018) and PopArt (Hessel et al., 2019).
 
     :param policy: "LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy" or a policy class.
@@ -182,7 +180,7 @@ class VMPO(OnPolicyAlgorithm):
             if vec_env_cls is not None:
                 raise ValueError(f"vec_env_cls applies to actors='vecenv' only, got actors={actors!r}")
             if env is not None:
-                env, self.n_actors = _pool_env(env, actors, n_envs, seed)
+                env, self.n_actors = pool_env(env, actors, n_envs, seed)
         elif isinstance(env, str):
             # The spec, not the id: subprocesses need not have imported whatever registered the id.
             spec = gym.spec(env)
@@ -317,7 +315,7 @@ class VMPO(OnPolicyAlgorithm):
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         _check_action_space(env.action_space, self)
         if self.actors != "vecenv":
-            env, self.n_actors = _pool_env(env, self.actors, self.n_actors, self.seed)
+            env, self.n_actors = pool_env(env, self.actors, self.n_actors, self.seed)
         super().set_env(env, force_reset)
         self._acting_state = None
 
@@ -360,7 +358,7 @@ class VMPO(OnPolicyAlgorithm):
     ) -> tuple[int, BaseCallback]:
         if self.actors != "vecenv" and self.env is not None and self.env.num_envs > 1:
             # load(path, env) hands a VecEnv to the constructor before it knows of the pool
-            self.env, self.n_actors = _pool_env(self.env, self.actors, self.n_actors, self.seed)
+            self.env, self.n_actors = pool_env(self.env, self.actors, self.n_actors, self.seed)
             self.n_envs = 1
         result = super()._setup_learn(total_timesteps, callback, *args)
         n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
@@ -490,89 +488,6 @@ class VMPO(OnPolicyAlgorithm):
                 final_obs, index_state(state, th.as_tensor(idx))
             ).cpu()
         return values
-
-    # ------------------------------------------------------------------ the actor pool
-    def _start_actors(self) -> None:
-        assert self.env is not None
-        spec = ActorSpec(
-            _env_spec(self.env, self.actors),
-            self.policy_class,  # type: ignore[arg-type]
-            self.policy_kwargs,
-            self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
-            self.n_steps,
-        )
-        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
-        pool = pool_class(spec, self.n_actors, self.max_actor_restarts, self.seed)
-        self._actor_pool, self._pool_carry = pool, None
-        self._refresh_acting_policy()
-        pool.start({k: v.cpu() for k, v in self.acting_policy.state_dict().items()}, self._acting_version)
-        self._pool_version = self._acting_version
-
-    def _stop_actors(self) -> None:
-        pool, self._actor_pool = self._actor_pool, None
-        if pool is not None:
-            pool.stop()
-
-    def _broadcast(self) -> None:
-        """Send the newest published parameters to the actors, as one whole state dict."""
-        published = self._published
-        if published is not None and published[0] != self._pool_version:
-            assert self._actor_pool is not None
-            self._actor_pool.publish(published[1], published[0])
-            self._pool_version = published[0]
-
-    def _collect_from_actors(self, callback: BaseCallback) -> TrajectoryBatch | None:
-        """The next trajectories, at most one per actor, as one batch; None if a callback stopped training.
-
-        The group closes when every actor has sent one or when an actor sends again (its next
-        trajectory opens the next group), so the learner runner still sees each actor's
-        trajectories in order. Callbacks run once per env step of each trajectory as it arrives.
-        """
-        pool = self._actor_pool
-        assert pool is not None
-        callback.on_rollout_start()
-        group: list[Trajectory] = []
-        while len(group) < self.n_actors:
-            self._broadcast()
-            trajectory, self._pool_carry = self._pool_carry, None
-            if trajectory is None:
-                trajectory = pool.next(_POOL_POLL_S)
-                self._check_workers()
-                if trajectory is None:
-                    continue
-            if any(t.actor_id == trajectory.actor_id for t in group):
-                self._pool_carry = trajectory
-                break
-            group.append(trajectory)
-            if not self._on_trajectory(trajectory, callback):
-                return None
-        callback.on_rollout_end()
-        return trajectory_batch(group, self.device)
-
-    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
-        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
-        self._actor_rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
-        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
-        self._pool_stats.record({"train/policy_lag": self._pool_version - trajectory.version})
-        dones = trajectory.dones
-        for t in range(trajectory.n_steps):
-            self.num_timesteps += 1
-            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
-            callback.update_locals(
-                {
-                    "infos": infos,
-                    "dones": step_dones,
-                    "rewards": trajectory.rewards[t : t + 1],
-                    "actions": trajectory.actions[t : t + 1],
-                    "new_obs": trajectory.observations[t + 1 : t + 2],
-                    "actor_id": trajectory.actor_id,
-                }
-            )
-            if not callback.on_step():
-                return False
-            self._update_info_buffer(infos, step_dones)
-        return True
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
@@ -750,34 +665,6 @@ class VMPO(OnPolicyAlgorithm):
 def _check_action_space(action_space: spaces.Space, algo: object) -> None:
     if not isinstance(action_space, spaces.Discrete):
         raise ValueError(f"{type(algo).__name__} supports Discrete action spaces, got {action_space}")
-
-
-def _env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
-    """The spec each actor makes its env from: an id's, or that of an env made by ``gym.make``."""
-    if isinstance(env, str):
-        return gym.spec(env)
-    spec = env.get_attr("spec", [0])[0] if isinstance(env, VecEnv) else env.spec
-    if spec is None:
-        raise ValueError(
-            f"actors={actors!r} needs an env id or an env made by gym.make (each actor makes its own env "
-            f"from the spec), got {env!r} with no spec"
-        )
-    # SB3's Monitor cannot be remade from a spec; each actor wraps its env in its own
-    wrappers = tuple(w for w in spec.additional_wrappers if w.name != Monitor.__name__)
-    return dataclasses.replace(spec, additional_wrappers=wrappers)
-
-
-def _pool_env(env: GymEnv | str, actors: str, n_actors: int, seed: int | None) -> tuple[GymEnv, int]:
-    """The env an actor pool leaves in the main process (spaces, ``get_env()``, what callbacks see: one
-    env), and the number of actors: ``n_actors``, or as many as a VecEnv's envs."""
-    spec = _env_spec(env, actors)  # refuses an env the actors could not make
-    if isinstance(env, VecEnv):
-        if env.num_envs == 1:
-            return env, n_actors
-        n_actors = env.num_envs
-    elif not isinstance(env, str):
-        return env, n_actors
-    return make_vec_env(lambda: gym.make(spec), n_envs=1, seed=seed, vec_env_cls=DummyVecEnv), n_actors
 
 
 def _close_env(env: VecEnv) -> None:

@@ -1,0 +1,143 @@
+"""Acting through an actor pool: VMPO's (and so ALD's) second producer of trajectory batches.
+
+:class:`PoolActing` is mixed into :class:`~sb3_ald.vmpo.VMPO`. It starts the pool for a ``learn()``,
+sends it the newest published parameters, and turns the trajectories that arrive into the same
+:class:`~sb3_ald.buffers.TrajectoryBatch` the learner gets from batched acting, running SB3's
+callbacks once per env step on the way. The learner, runner, replay and distill workers cannot tell
+who produced a batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
+from sb3_ald.actor_pool import ActorPool, ProcessActorPool
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.ray_pool import RayActorPool
+
+_POLL_S = 0.05
+
+
+class PoolActing:
+    """The actor-pool side of VMPO's loop; it uses the algorithm's acting state and callbacks."""
+
+    _actor_pool: ActorPool | None
+    _pool_carry: Trajectory | None
+
+    def _start_actors(self) -> None:
+        assert self.env is not None
+        spec = ActorSpec(
+            env_spec(self.env, self.actors),
+            self.policy_class,  # type: ignore[arg-type]
+            self.policy_kwargs,
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            self.n_steps,
+        )
+        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
+        pool = pool_class(spec, self.n_actors, self.max_actor_restarts, self.seed)
+        self._actor_pool, self._pool_carry = pool, None
+        self._refresh_acting_policy()
+        pool.start({k: v.cpu() for k, v in self.acting_policy.state_dict().items()}, self._acting_version)
+        self._pool_version = self._acting_version
+
+    def _stop_actors(self) -> None:
+        pool, self._actor_pool = self._actor_pool, None
+        if pool is not None:
+            pool.stop()
+
+    def _broadcast(self) -> None:
+        """Send the newest published parameters to the actors, as one whole state dict."""
+        published = self._published
+        if published is not None and published[0] != self._pool_version:
+            assert self._actor_pool is not None
+            self._actor_pool.publish(published[1], published[0])
+            self._pool_version = published[0]
+
+    def _collect_from_actors(self, callback: BaseCallback) -> TrajectoryBatch | None:
+        """The next trajectories, at most one per actor, as one batch; None if a callback stopped training.
+
+        The group closes when every actor has sent one or when an actor sends again (its next
+        trajectory opens the next group), so the learner runner still sees each actor's
+        trajectories in order. Callbacks run once per env step of each trajectory as it arrives.
+        """
+        pool = self._actor_pool
+        assert pool is not None
+        callback.on_rollout_start()
+        group: list[Trajectory] = []
+        while len(group) < self.n_actors:
+            self._broadcast()
+            trajectory, self._pool_carry = self._pool_carry, None
+            if trajectory is None:
+                trajectory = pool.next(_POLL_S)
+                self._check_workers()
+                if trajectory is None:
+                    continue
+            if any(t.actor_id == trajectory.actor_id for t in group):
+                self._pool_carry = trajectory
+                break
+            group.append(trajectory)
+            if not self._on_trajectory(trajectory, callback):
+                return None
+        callback.on_rollout_end()
+        return trajectory_batch(group, self.device)
+
+    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
+        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
+        self._actor_rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
+        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
+        self._pool_stats.record({"train/policy_lag": self._pool_version - trajectory.version})
+        dones = trajectory.dones
+        for t in range(trajectory.n_steps):
+            self.num_timesteps += 1
+            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
+            callback.update_locals(
+                {
+                    "infos": infos,
+                    "dones": step_dones,
+                    "rewards": trajectory.rewards[t : t + 1],
+                    "actions": trajectory.actions[t : t + 1],
+                    "new_obs": trajectory.observations[t + 1 : t + 2],
+                    "actor_id": trajectory.actor_id,
+                }
+            )
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, step_dones)
+        return True
+
+
+def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
+    """The spec each actor makes its env from: an id's, or that of an env made by ``gym.make``."""
+    if isinstance(env, str):
+        return gym.spec(env)
+    spec = env.get_attr("spec", [0])[0] if isinstance(env, VecEnv) else env.spec
+    if spec is None:
+        raise ValueError(
+            f"actors={actors!r} needs an env id or an env made by gym.make (each actor makes its own env "
+            f"from the spec), got {env!r} with no spec"
+        )
+    # SB3's Monitor cannot be remade from a spec; each actor wraps its env in its own
+    wrappers = tuple(w for w in spec.additional_wrappers if w.name != Monitor.__name__)
+    return dataclasses.replace(spec, additional_wrappers=wrappers)
+
+
+def pool_env(env: GymEnv | str, actors: str, n_actors: int, seed: int | None) -> tuple[GymEnv, int]:
+    """The env an actor pool leaves in the main process (spaces, ``get_env()``, what callbacks see: one
+    env), and the number of actors: ``n_actors``, or as many as a VecEnv's envs."""
+    spec = env_spec(env, actors)  # refuses an env the actors could not make
+    if isinstance(env, VecEnv):
+        if env.num_envs == 1:
+            return env, n_actors
+        n_actors = env.num_envs
+    elif not isinstance(env, str):
+        return env, n_actors
+    return make_vec_env(lambda: gym.make(spec), n_envs=1, seed=seed, vec_env_cls=DummyVecEnv), n_actors
