@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import time
+from collections import deque
 from typing import Any
 
 import torch as th
@@ -20,6 +21,7 @@ from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
 from sb3_ald.actor_pool import ActorPool
 
 _IN_FLIGHT = 2
+_TRAJECTORIES_PER_CALL = 4  # each call costs the driver about a millisecond
 _STOP_TIMEOUT_S = 10.0
 _INSTALL_HINT = "actors='ray' needs Ray, which is the optional extra sb3-ald[ray]: pip install 'sb3-ald[ray]'"
 
@@ -36,15 +38,19 @@ class RayActor:
     def __init__(self, spec: ActorSpec, actor_id: int, seed: int, incarnation: int) -> None:
         self.actor = ActorLoop(spec, actor_id, seed, incarnation)
 
-    def rollout(self, params: list[Any], version: int) -> Trajectory | ActorFailure:
+    def rollout(self, params: list[Any], version: int, count: int) -> list[Trajectory | ActorFailure]:
+        """``count`` trajectories, or those before a failure and then the failure."""
         import ray
 
+        trajectories: list[Trajectory | ActorFailure] = []
         try:
             if version != self.actor.version:
                 self.actor.load(ray.get(params[0]), version)
-            return self.actor.rollout()
+            for _ in range(count):
+                trajectories.append(self.actor.rollout())
         except Exception:
-            return self.actor.failure()
+            trajectories.append(self.actor.failure())
+        return trajectories
 
 
 class RayActorPool(ActorPool):
@@ -69,6 +75,7 @@ class RayActorPool(ActorPool):
         self._remote = ray.remote(num_cpus=min(1.0, cpus / self.n_actors), max_restarts=0)(RayActor)
         self._handles: list[Any] = [None] * self.n_actors
         self._in_flight: dict[Any, tuple[int, int]] = {}  # call -> (actor id, incarnation)
+        self._ready: deque[Trajectory] = deque()
         self.publish(params, version)
         for actor_id in range(self.n_actors):
             self._replace(actor_id)
@@ -91,12 +98,14 @@ class RayActorPool(ActorPool):
             self._call(actor_id)
 
     def _call(self, actor_id: int) -> None:
-        call = self._handles[actor_id].rollout.remote(self._params, self._version)
+        call = self._handles[actor_id].rollout.remote(self._params, self._version, _TRAJECTORIES_PER_CALL)
         self._in_flight[call] = (actor_id, self._incarnations[actor_id])
 
     def next(self, timeout: float) -> Trajectory | None:
         import ray
 
+        if self._ready:
+            return self._ready.popleft()
         ready, _ = ray.wait(list(self._in_flight), num_returns=1, timeout=timeout)
         if not ready:
             return None
@@ -104,14 +113,15 @@ class RayActorPool(ActorPool):
         if incarnation != self._incarnations[actor_id]:
             return None  # a call to an actor already replaced
         try:
-            message = ray.get(ready[0])
+            messages = ray.get(ready[0])
         except ray.exceptions.RayActorError as error:  # killed, or its process died
-            message = ActorFailure(actor_id, f"the Ray actor died: {error}", 0, incarnation)
-        if isinstance(message, ActorFailure):
-            self._failed(actor_id, message.error, message.lost_steps)
-            return None
-        self._call(actor_id)
-        return message
+            messages = [ActorFailure(actor_id, f"the Ray actor died: {error}", 0, incarnation)]
+        self._ready.extend(m for m in messages if isinstance(m, Trajectory))
+        if isinstance(messages[-1], ActorFailure):
+            self._failed(actor_id, messages[-1].error, messages[-1].lost_steps)
+        else:
+            self._call(actor_id)
+        return self._ready.popleft() if self._ready else None
 
     def stop(self) -> None:
         """Kill every actor and wait until Ray reports each one dead (``ray.kill`` only asks)."""
@@ -130,6 +140,7 @@ class RayActorPool(ActorPool):
                 time.sleep(0.01)
         self._handles = [None] * self.n_actors
         self._in_flight = {}
+        self._ready = deque()
 
     @property
     def handles(self) -> list[Any]:
