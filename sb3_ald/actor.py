@@ -87,7 +87,6 @@ class ActorLoop:
     version: int = field(default=-1, init=False)
 
     def __post_init__(self) -> None:
-        th.set_num_threads(1)  # the paper's actors are single-threaded processes
         th.manual_seed(self.seed)
         self.env = Monitor(gym.make(self.spec.env_spec))
         self.policy = self.spec.policy_class(

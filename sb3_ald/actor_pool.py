@@ -173,6 +173,7 @@ def _actor_main(
 ) -> None:
     """An actor process: step, and send when it has a credit (the main process returns them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    th.set_num_threads(1)  # the paper's actors are single-threaded processes
     actor: ActorLoop | None = None
     stepped = control.stepped
 
@@ -192,8 +193,10 @@ def _actor_main(
                     return
             conn.send(trajectory)
     except Exception:
-        # no actor means it could not be built: nothing was stepped
-        failure = actor.failure() if actor else ActorFailure(actor_id, format_exc(), 0, incarnation)
+        if actor is not None:
+            failure = actor.failure()
+        else:  # it could not be built: nothing was stepped
+            failure = ActorFailure(actor_id, format_exc(), 0, incarnation)
         try:
             conn.send(failure)
         except OSError:

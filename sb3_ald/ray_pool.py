@@ -36,6 +36,7 @@ class RayActor:
     """The body of a Ray actor (made remote by the pool, so this module imports without Ray)."""
 
     def __init__(self, spec: ActorSpec, actor_id: int, seed: int, incarnation: int) -> None:
+        th.set_num_threads(1)  # the paper's actors are single-threaded processes
         self.actor = ActorLoop(spec, actor_id, seed, incarnation)
 
     def rollout(self, params: list[Any], version: int, count: int) -> list[Trajectory | ActorFailure]:
