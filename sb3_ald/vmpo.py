@@ -336,8 +336,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         )
         callback.on_training_start(locals(), globals())
         assert self.env is not None
-        self._start_workers()
         try:
+            self._start_workers()  # inside: actors that fail to start must not leave the learner running
             while self.num_timesteps < total_timesteps:
                 rollout = self.collect_rollouts(self.env, callback, self.n_steps)
                 if rollout is None:

@@ -380,3 +380,14 @@ def test_a_vec_env_of_several_envs_becomes_that_many_actors(tmp_path):
     loaded.set_env(make_vec_env("IMaze-9-v0", n_envs=2))
     assert loaded.n_actors == 2 and loaded.get_env().num_envs == 1
     assert children() == []
+
+
+def test_actors_that_cannot_start_leave_no_thread_running(monkeypatch):
+    def refuse(self, params, version):
+        raise RuntimeError("no actors today")
+
+    monkeypatch.setattr(ProcessActorPool, "start", refuse)
+    model = make_ald()
+    with pytest.raises(RuntimeError, match="no actors today"):
+        model.learn(1000)
+    assert worker_threads() == [] and children() == []
