@@ -43,38 +43,23 @@ def test_vmpo_solves_imaze9(policy, policy_kwargs, budget):
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
 
 
-@pytest.mark.slow
-def test_ald_solves_imaze9_with_fewer_env_steps_than_the_lstm_needs():
-    """The LSTM baseline needs ~1.2M env steps here (experiments/results/IMaze-9-v0); ALD ~0.55M."""
-    env = make_vec_env("IMaze-9-v0", n_envs=32, seed=0, vec_env_cls=DummyVecEnv)
-    model = ALD(
-        "LstmPolicy",
-        env,
-        seed=0,
-        learner_policy_kwargs={"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
-        n_distill_workers=1,
-        target_dprl=2.0,
-        **SLOW_PRESET,
-    )
-    stop = StopAtSuccess(0.9)
-    model.learn(1_000_000, callback=stop)
-    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+ALD_SLOW_PRESET = {
+    "learner_policy_kwargs": {"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
+    "n_distill_workers": 1,
+    "target_dprl": 2.0,
+    **SLOW_PRESET,
+}
 
 
 @pytest.mark.slow
-def test_ald_on_actor_processes_solves_imaze9():
-    """As above with 8 actor processes at batch 1 (experiments/results/IMaze-9-v0-processes: ~0.49M)."""
-    model = ALD(
-        "LstmPolicy",
-        "IMaze-9-v0",
-        n_envs=8,
-        actors="processes",
-        seed=0,
-        learner_policy_kwargs={"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32},
-        n_distill_workers=1,
-        target_dprl=2.0,
-        **SLOW_PRESET,
-    )
+@pytest.mark.parametrize("actors", ["vecenv", "processes"])
+def test_ald_solves_imaze9_with_fewer_env_steps_than_the_lstm_needs(actors):
+    """The LSTM baseline needs ~1.2M env steps here (experiments/results/IMaze-9-v0); ALD ~0.55M, and
+    ~0.49M on 8 actor processes at batch 1 (experiments/results/IMaze-9-v0-processes)."""
+    env = "IMaze-9-v0"  # each of the 8 actor processes makes one
+    if actors == "vecenv":
+        env = make_vec_env(env, n_envs=32, seed=0, vec_env_cls=DummyVecEnv)
+    model = ALD("LstmPolicy", env, n_envs=8, actors=actors, seed=0, **ALD_SLOW_PRESET)
     stop = StopAtSuccess(0.9)
     model.learn(1_000_000, callback=stop)
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
