@@ -257,8 +257,8 @@ class ProcessActorPool(ActorPool):
         self._processes[actor_id], self._conns[actor_id] = process, reader
 
     def _replace(self, actor_id: int) -> None:
-        self._reap(actor_id)
-        # What the dead actor stepped but never sent is lost; its successor starts the count afresh.
+        # _receive has reaped the dead actor. What it stepped but never sent is lost; its successor
+        # starts the count afresh.
         self._received[actor_id] = self._control.stepped[actor_id]
         self._launch(actor_id)
 
@@ -291,13 +291,12 @@ class ProcessActorPool(ActorPool):
         try:
             message = conn.recv()
         except (EOFError, OSError):
+            message = None  # it died without a word (killed)
+        if not isinstance(message, Trajectory):
             exitcode = self._reap(actor_id)
-            message = ActorFailure(actor_id, f"the actor process ended with exit code {exitcode}", 0)
-        if isinstance(message, ActorFailure):
-            self._reap(actor_id)
+            error = f"the actor process ended with exit code {exitcode}" if message is None else message.error
             # the step counter also covers a process killed mid-trajectory, which sends nothing
-            lost = self._control.stepped[actor_id] - int(self._received[actor_id])
-            self._failed(actor_id, message.error, lost)
+            self._failed(actor_id, error, self._control.stepped[actor_id] - int(self._received[actor_id]))
             return
         self._credits[actor_id].release()
         self._received[actor_id] += message.n_steps
