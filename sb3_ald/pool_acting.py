@@ -16,7 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
 from sb3_ald.actor_pool import ActorPool, ProcessActorPool
@@ -116,9 +116,22 @@ class PoolActing:
 
 
 def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
-    """The spec each actor makes its env from: an id's, or that of an env made by ``gym.make``."""
+    """The spec each actor makes its env from: an id's, or that of an env made by ``gym.make``.
+
+    Raises a ValueError for what the spec cannot carry to the actors, which would otherwise run on
+    a different env than the one given: a VecEnv wrapper, or a gymnasium wrapper gym.make cannot remake.
+    """
     if isinstance(env, str):
         return gym.spec(env)
+    wrapped = env
+    while isinstance(wrapped, VecEnvWrapper):
+        if not isinstance(wrapped, VecMonitor):  # VecMonitor only repeats what each actor's own Monitor does
+            raise ValueError(
+                f"actors={actors!r} cannot carry {type(wrapped).__name__} to the actor processes: use "
+                "actors='vecenv', or apply a gymnasium wrapper inside the env constructor (wrapper_class / "
+                "env_kwargs)"
+            )
+        wrapped = wrapped.venv
     spec = env.get_attr("spec", [0])[0] if isinstance(env, VecEnv) else env.spec
     if spec is None:
         raise ValueError(
@@ -127,7 +140,27 @@ def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
         )
     # SB3's Monitor cannot be remade from a spec; each actor wraps its env in its own
     wrappers = tuple(w for w in spec.additional_wrappers if w.name != Monitor.__name__)
-    return dataclasses.replace(spec, additional_wrappers=wrappers)
+    spec = dataclasses.replace(spec, additional_wrappers=wrappers)
+    lost = _unrecorded_wrappers(spec)
+    if lost:
+        raise ValueError(
+            f"actors={actors!r} cannot remake the wrapper {', '.join(lost)} in the actor processes: it must "
+            "subclass gymnasium.utils.RecordConstructorArgs (so that the env's spec records its arguments) "
+            "or be applied by a registered env's entry point; or use actors='vecenv'"
+        )
+    return spec
+
+
+def _unrecorded_wrappers(spec: gym.envs.registration.EnvSpec) -> list[str]:
+    """The wrappers in ``spec`` with no recorded arguments that gym.make would have to remake."""
+    if all(w.kwargs is not None for w in spec.additional_wrappers):
+        return []
+    # gym.make skips those the entry point applies itself: make the bare env to count them
+    probe = gym.make(dataclasses.replace(spec, additional_wrappers=()))
+    assert probe.spec is not None
+    own = len(probe.spec.additional_wrappers)
+    probe.close()
+    return [w.name for w in spec.additional_wrappers[own:] if w.kwargs is None]
 
 
 def pool_env(env: GymEnv | str, actors: str, n_actors: int, seed: int | None) -> tuple[GymEnv, int]:

@@ -71,6 +71,18 @@ for _id, _entry in ((RECALL_ID, RecallEnv), (FAILING_ID, FailingRecallEnv)):
         gym.register(_id, entry_point=_entry)
 
 
+class ShiftReward(gym.RewardWrapper, gym.utils.RecordConstructorArgs):
+    """Adds `shift` to every reward: a wrapper gym.make can remake from the env's spec."""
+
+    def __init__(self, env: gym.Env, shift: float = 1.0) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, shift=shift)
+        gym.RewardWrapper.__init__(self, env)
+        self.shift = shift
+
+    def reward(self, reward: float) -> float:
+        return reward + self.shift
+
+
 class BoxActions(gym.Wrapper):
     """The wrapped env with a continuous action space, which the algorithms must refuse."""
 
