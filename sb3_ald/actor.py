@@ -203,7 +203,18 @@ def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> Traje
         terminations=stack("terminations"),
         truncations=stack("truncations"),
         truncation_values=stack("truncation_values"),
+        final_observations=th.as_tensor(
+            np.stack([_final_observations(t) for t in trajectories], axis=1), device=device
+        ),
         behaviour_logits=stack("behaviour_logits"),
         initial_state=cat_states([torch_state(t.initial_state, device) for t in trajectories]),
         env_ids=th.as_tensor([t.actor_id for t in trajectories]),
     )
+
+
+def _final_observations(trajectory: Trajectory) -> np.ndarray:
+    """[T, *obs]: the final observation where a time limit cut the episode, zeros elsewhere."""
+    final = np.zeros_like(trajectory.observations[:-1])
+    for t in np.flatnonzero(trajectory.truncations):
+        final[t] = trajectory.infos[t]["terminal_observation"]
+    return final

@@ -12,18 +12,22 @@ parameters. ``predict`` runs the actor: it is the model to deploy.
 
 from __future__ import annotations
 
-import time
-from typing import Any, ClassVar
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.distill import Distiller, HogwildAdam
 from sb3_ald.losses import categorical_kl
 from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, SequenceOutput
+from sb3_ald.sync import Pacer, SharedExclusiveLock
 from sb3_ald.vmpo import VMPO
+
+SelfALD = TypeVar("SelfALD", bound="ALD")
 
 # DpRL of the synchronous mode when `target_dprl` is None: the calibration's 4 distill steps per update.
 _SYNC_DPRL = 4.0
@@ -117,6 +121,9 @@ class ALD(VMPO):
         super()._setup_model()  # the actor (self.policy), the duals, the acting and target copies
         self.policy.optimizer = HogwildAdam(self.policy.parameters(), lr=self.lr_schedule(1))
         self.replay = ReplayBuffer(self.replay_size, seed=self.seed)
+        inline = not self.async_learner or self.n_distill_workers == 0
+        self._pacer = Pacer(_SYNC_DPRL if self.target_dprl is None and inline else self.target_dprl)
+        self._distill_lock = SharedExclusiveLock()  # workers apply under its shared side
         self._distiller = Distiller(
             self.policy,
             self.policy.optimizer,
@@ -125,14 +132,22 @@ class ALD(VMPO):
             self.distill_policy_coef,
             self.distill_value_coef,
             self.n_distill_workers,
-            may_step=self._distill_may_step,
+            pacer=self._pacer,
+            lock=self._distill_lock,
             after_step=self._after_distill_step,
             learning_rate=lambda: self.lr_schedule(self._current_progress_remaining),
         )
         self._offer_actor()
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "learner", "replay", "_distiller"]
+        return [
+            *super()._excluded_save_params(),
+            "learner",
+            "replay",
+            "_distiller",
+            "_pacer",
+            "_distill_lock",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         names, others = super()._get_torch_save_params()
@@ -143,9 +158,42 @@ class ALD(VMPO):
         self._publish_target()
         self._offer_actor()
 
-    def learn(self, total_timesteps: int, *args: Any, tb_log_name: str = "ALD", **kwargs: Any) -> ALD:
+    @contextmanager
+    def _consistent(self) -> Iterator[None]:
+        """Also between two distill steps: no HOGWILD! update is half-applied in what is saved."""
+        with self._distill_lock.exclusive(), super()._consistent():
+            yield
+
+    def _resume_state(self) -> dict[str, Any]:
+        pacer = self._pacer
+        return {
+            **super()._resume_state(),
+            "replay": self.replay.state_dict(),
+            "distill_steps": self._distiller.steps,
+            "pacer": (pacer.learned, pacer.distilled, len(self.replay) > 0),
+        }
+
+    def _load_resume_state(self, state: dict[str, Any]) -> None:
+        super()._load_resume_state(state)
+        self.replay.load_state_dict(state["replay"])
+        self._distiller.steps = state["distill_steps"]
+        self._pacer.learned, self._pacer.distilled, has_data = state["pacer"]
+        if has_data:
+            self._pacer.data_arrived()
+
+    def learn(
+        self: SelfALD,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 10,
+        tb_log_name: str = "ALD",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfALD:
         """VMPO's loop with the distill workers alongside; TensorBoard runs are named ``ALD_<n>``."""
-        return super().learn(total_timesteps, *args, tb_log_name=tb_log_name, **kwargs)  # type: ignore[return-value]
+        return super().learn(
+            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
+        )
 
     # ------------------------------------------------------------------ the loop's hooks
     @property
@@ -153,11 +201,13 @@ class ALD(VMPO):
         return self.learner
 
     def _start_workers(self) -> None:
+        self._pacer.open()
         super()._start_workers()
         if self.async_learner:
             self._distiller.start()
 
     def _stop_workers(self) -> None:
+        self._pacer.close()  # wakes the learner and the workers wherever they wait on each other
         self._distiller.stop()
         super()._stop_workers()
 
@@ -178,11 +228,19 @@ class ALD(VMPO):
     def _runner_carried_state(self, final_state: Any) -> Any:
         return final_state
 
+    def _needs_runner_pass(self) -> bool:
+        return True
+
     def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
-        """The target learner's logits and normalised values: V-MPO's target and distillation's."""
+        """The target learner's logits and values: V-MPO's target, and distillation's.
+
+        The values go to the replay unnormalised: the learner's PopArt statistics move while a
+        trajectory waits there, so the actor normalises them with the statistics of when it samples.
+        """
         rollout.target_logits = out.logits
-        rollout.target_values = out.values
+        rollout.target_values = self.target_policy.value_net.unnormalise(out.values)
         self.replay.add(rollout)
+        self._pacer.data_arrived()
 
     def _learner_start_state(self, batch: TrajectoryBatch) -> Any:
         return batch.learner_state
@@ -198,41 +256,40 @@ class ALD(VMPO):
 
     # ------------------------------------------------------------------ distillation pacing
     def _dprl(self) -> float:
-        learned = self._learner.work.total_items
-        return self._distiller.work.total_items / learned if learned else float("inf")
+        return self._pacer.ratio
 
-    def _distill_may_step(self) -> bool:
-        return self.target_dprl is None or self._dprl() < self.target_dprl
+    def _learner_update(self, batch: TrajectoryBatch) -> None:
+        super()._learner_update(batch)
+        self._pacer.add_learned(batch.n_steps * batch.n_trajectories)
 
     def _after_learner_update(self) -> None:
         """Without distill threads (synchronous, or N_D = 0), distill inline up to the DpRL; with them,
-        wait while they are behind."""
+        wait while they are behind (woken by their progress, or by training stopping)."""
         if not self.async_learner or self.n_distill_workers == 0:
-            target = _SYNC_DPRL if self.target_dprl is None else self.target_dprl
-            while self._dprl() < target and self._distiller.step():
+            while self._pacer.distill_behind() and self._distiller.step():
                 pass
             return
-        if self.target_dprl is None:
-            return
-        while (
-            self._dprl() < self.target_dprl and not self._learner.stopping and self._distiller.error is None
-        ):
-            time.sleep(0.001)
+        self._pacer.wait_for_distillation()
 
     def _after_distill_step(self, count: int) -> None:
         if count % self.actor_update_interval == 0:
             self._offer_actor()
 
     def _offer_actor(self) -> None:
-        """Publish the actor to the acting copy, with the learner's PopArt statistics.
+        """Publish the actor to the acting copy, between two distill steps, with the learner's PopArt
+        statistics.
 
-        The actor's value head learns the learner's normalised values, so it maps back to returns
-        (for bootstrapping at time limits) with the learner's statistics.
+        The actor's value head follows the learner's statistics, its layer rescaled so that its
+        predicted returns are kept; distillation normalises the replay's targets with them.
         """
-        with self._params_lock:
-            for name in ("mu", "nu", "count"):
-                getattr(self.policy.value_net, name).copy_(getattr(self.learner.value_net, name))
-        self._offer_acting(self._snapshot(self.policy))
+
+        def snapshot() -> dict[str, th.Tensor]:
+            with self._distill_lock.exclusive(), self._params_lock:
+                learner = self.learner.value_net
+                self.policy.value_net.set_statistics(learner.mu, learner.nu, learner.count)
+                return self._snapshot(self.policy)
+
+        self._offer_acting(snapshot)
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
@@ -241,7 +298,8 @@ class ALD(VMPO):
         _, distill_sps, _ = self._distiller.work.pop()
         self.logger.record("time/distill_sps", distill_sps)
         self.logger.record("time/learner_paced", self._learner.paced.pop()[2])  # waiting for distillation
-        self.logger.record("train/dprl_ratio", self._dprl() if self._learner.work.total_items else 0.0)
+        self.logger.record("train/dprl_ratio", self._dprl() if self._pacer.learned else 0.0)
+        self.logger.record("train/skipped_distill_steps", self._distiller.skipped)
         super().dump_logs(iteration)
 
 

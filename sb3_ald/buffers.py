@@ -19,6 +19,7 @@ _TIME_MAJOR = (
     "terminations",
     "truncations",
     "truncation_values",
+    "final_observations",
     "behaviour_logits",
     "target_logits",
     "target_values",
@@ -32,9 +33,11 @@ class TrajectoryBatch:
 
     ``observations`` and ``episode_starts`` hold ``T + 1`` steps: the last is the observation after
     the last action, whose value bootstraps the returns (it starts the next trajectory of that env).
-    ``truncation_values`` is the acting model's value of the final observation at steps where a time
-    limit cut the episode (0 elsewhere). The learner runner may fill the ``learner_state`` it
-    carries per env and the target model's ``target_logits`` / ``target_values``.
+    ``final_observations`` holds the final observation at steps where a time limit cut the episode
+    (zeros elsewhere), and ``truncation_values`` its unnormalised value, bootstrapped by the acting
+    model and replaced by the target model's in the learner runner pass. The runner may also fill
+    the ``learner_state`` it carries per env and the target model's ``target_logits`` and
+    (unnormalised) ``target_values``.
     """
 
     observations: th.Tensor
@@ -44,6 +47,7 @@ class TrajectoryBatch:
     terminations: th.Tensor
     truncations: th.Tensor
     truncation_values: th.Tensor
+    final_observations: th.Tensor
     behaviour_logits: th.Tensor
     initial_state: Any
     env_ids: th.Tensor
@@ -103,6 +107,10 @@ class TrajectoryAccumulator:
         self._pending.append(batch)
         self._count += batch.n_trajectories
 
+    def pending(self) -> list[TrajectoryBatch]:
+        """The trajectories waiting, as added."""
+        return list(self._pending)
+
     def pop(self) -> TrajectoryBatch | None:
         """A batch of `batch_size` trajectories, oldest first, or None while too few are waiting."""
         if self._count < self.batch_size:
@@ -122,7 +130,7 @@ class ReplaySample(NamedTuple):
     episode_starts: th.Tensor  # [T, n]
     initial_state: Any  # the actor's recurrent state before step 0
     target_logits: th.Tensor  # [T, n, A]
-    target_values: th.Tensor  # [T, n], PopArt-normalised
+    target_values: th.Tensor  # [T, n], unnormalised: the actor normalises them with its current statistics
 
 
 class ReplayBuffer:
@@ -170,6 +178,26 @@ class ReplayBuffer:
             assign_state(self._storage.initial_state, slots, fields.initial_state)
             self._next = (self._next + n) % self.capacity
             self._count = min(self._count + n, self.capacity)
+
+    def state_dict(self) -> dict[str, Any]:
+        """What an exact resume needs: the stored trajectories, the ring's position and the sampler."""
+        with self._lock:
+            return {
+                "storage": self._storage,
+                "next": self._next,
+                "count": self._count,
+                "generator": self._generator.get_state(),
+            }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["storage"] is not None and state["storage"].observations.shape[1] != self.capacity:
+            raise ValueError(
+                f"the saved replay holds {state['storage'].observations.shape[1]} trajectories, "
+                f"this one {self.capacity}: replay_size must match"
+            )
+        with self._lock:
+            self._storage, self._next, self._count = state["storage"], state["next"], state["count"]
+            self._generator.set_state(state["generator"])
 
     def sample(self, n: int) -> ReplaySample | None:
         """`n` trajectories drawn uniformly with replacement, or None while the buffer is empty."""

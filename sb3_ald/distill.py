@@ -2,8 +2,9 @@
 
 Each worker samples trajectories from the replay, runs the actor over them from its stored initial
 state and minimises ``alpha_pi KL(pi_A || pi_L) + alpha_V 1/2 (V_L - V_A)^2`` against the learner
-runner's logits and (PopArt-normalised) values; gradients reach the actor only. Workers are threads
-that compute their own gradients and apply them with :class:`HogwildAdam`, without a lock.
+runner's logits and values (stored unnormalised, normalised with the actor's current PopArt
+statistics, which follow the learner's); gradients reach the actor only. Workers are threads that
+compute their own gradients and apply them with :class:`HogwildAdam`, without a lock among them.
 """
 
 from __future__ import annotations
@@ -15,11 +16,16 @@ from collections.abc import Callable, Iterable
 import torch as th
 
 from sb3_ald.buffers import ReplayBuffer
-from sb3_ald.losses import categorical_kl, value_distillation_loss
+from sb3_ald.losses import (
+    MAX_SKIPPED_IN_A_ROW,
+    NonFiniteError,
+    all_finite,
+    categorical_kl,
+    value_distillation_loss,
+)
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import MetricMeans, Throughput
-
-_IDLE_S = 0.002
+from sb3_ald.sync import Pacer, SharedExclusiveLock
 
 
 class DistillError(RuntimeError):
@@ -80,6 +86,11 @@ class HogwildAdam(th.optim.Optimizer):
 class Distiller:
     """Distill steps on the actor, inline or from `n_workers` threads.
 
+    Workers compute their gradients concurrently and apply them under the shared side of `lock`,
+    so a save or a published snapshot (the exclusive side) never sees an update half-applied;
+    among themselves they stay lock-free, as HOGWILD! is. A step whose loss or gradients are not
+    finite is skipped and counted, never applied.
+
     :param actor: the shared actor (its parameters are what HOGWILD! updates).
     :param optimizer: the actor's :class:`HogwildAdam`.
     :param replay: where trajectories with the learner runner's targets come from.
@@ -87,7 +98,8 @@ class Distiller:
     :param policy_coef: alpha_pi.
     :param value_coef: alpha_V.
     :param n_workers: threads in asynchronous mode.
-    :param may_step: asked before each threaded step; False makes the worker wait (DpRL pacing).
+    :param pacer: threaded workers wait on it before each step (DpRL pacing) and count their steps in it.
+    :param lock: applies take its shared side.
     :param after_step: called after each step with the running count of steps (K_A publishing).
     :param learning_rate: called before each step for the current learning rate.
     """
@@ -101,19 +113,23 @@ class Distiller:
         policy_coef: float,
         value_coef: float,
         n_workers: int,
-        may_step: Callable[[], bool],
+        pacer: Pacer,
+        lock: SharedExclusiveLock,
         after_step: Callable[[int], None],
         learning_rate: Callable[[], float],
     ) -> None:
         self.actor, self.optimizer, self.replay = actor, optimizer, replay
         self.batch_size, self.policy_coef, self.value_coef = batch_size, policy_coef, value_coef
         self.n_workers = n_workers
-        self._may_step, self._after_step, self._learning_rate = may_step, after_step, learning_rate
+        self.pacer, self.lock = pacer, lock
+        self._after_step, self._learning_rate = after_step, learning_rate
         self._params = list(actor.parameters())
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._count_lock = threading.Lock()
         self.steps = 0
+        self.skipped = 0  # steps whose loss or gradients were not finite
+        self._skipped_in_a_row = 0
         self.error: BaseException | None = None
         self.work = Throughput()  # agent steps distilled
         self.stats = MetricMeans()
@@ -126,17 +142,34 @@ class Distiller:
         began = time.perf_counter()
         out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
         policy_kl = categorical_kl(out.logits, batch.target_logits).mean()
-        value_loss = value_distillation_loss(out.values, batch.target_values)
+        # the targets are stored unnormalised: normalise them with the actor's current statistics
+        value_loss = value_distillation_loss(out.values, self.actor.value_net.normalise(batch.target_values))
         loss = self.policy_coef * policy_kl + self.value_coef * value_loss
         grads = th.autograd.grad(loss, self._params, allow_unused=True)
+        agent_steps = batch.target_values.numel()
+        if not all_finite([loss, *grads]):
+            with self._count_lock:
+                self.skipped += 1
+                self._skipped_in_a_row += 1
+                if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
+                    raise NonFiniteError(
+                        f"{self._skipped_in_a_row} distill steps in a row had a non-finite loss or gradient "
+                        f"(policy KL {policy_kl.item()}, value loss {value_loss.item()}; target values in "
+                        f"[{batch.target_values.min().item()}, {batch.target_values.max().item()}])"
+                    )
+            self.pacer.add_distilled(agent_steps)  # counted as done, so pacing cannot stall on it
+            return True
         lr = self._learning_rate()
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        self.optimizer.apply(list(grads))
+        with self.lock.shared():
+            self.optimizer.apply(list(grads))
         with self._count_lock:
             self.steps += 1
+            self._skipped_in_a_row = 0
             count = self.steps
-        self.work.add(time.perf_counter() - began, batch.target_values.numel())
+        self.work.add(time.perf_counter() - began, agent_steps)
+        self.pacer.add_distilled(agent_steps)
         self.stats.record(
             {"train/distill_policy_kl": policy_kl.item(), "train/distill_value_loss": value_loss.item()}
         )
@@ -154,7 +187,7 @@ class Distiller:
             thread.start()
 
     def stop(self) -> None:
-        """Stop every worker after its current step and wait for them."""
+        """Stop every worker after its current step and wait for them (the pacer must be closed)."""
         self._stop.set()
         for thread in self._threads:
             thread.join()
@@ -168,8 +201,11 @@ class Distiller:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                if not (self._may_step() and self.step()):
-                    time.sleep(_IDLE_S)
+                if self.pacer.wait_to_distill():
+                    self.step()
+                else:
+                    return  # closed: training stops
         except BaseException as error:  # re-raised in the main thread by check()
             self.error = error
             self._stop.set()
+            self.pacer.close()  # the learner must not wait for a worker that is gone

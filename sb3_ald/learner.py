@@ -12,6 +12,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from sb3_ald.buffers import TrajectoryAccumulator, TrajectoryBatch
 from sb3_ald.stats import Throughput
@@ -32,6 +33,7 @@ class Learner:
     :param queue_size: rollouts the queue holds before producers block (asynchronous mode).
     :param after_update: called after each update, outside the timed work (e.g. to pace against
         other workers); its time is counted apart, in ``paced``.
+    :param clock: the clock the time accounting reads (tests pass a fake one).
     """
 
     def __init__(
@@ -41,10 +43,12 @@ class Learner:
         batch_size: int,
         queue_size: int,
         after_update: Callable[[], None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self._prepare = prepare
         self._update = update
         self._after_update = after_update
+        self._clock = clock
         self._accumulator = TrajectoryAccumulator(batch_size)
         self._queue: queue.Queue[TrajectoryBatch] = queue.Queue(maxsize=queue_size)
         self._stop = threading.Event()
@@ -57,23 +61,20 @@ class Learner:
     # Inline use
     def feed(self, rollout: TrajectoryBatch) -> None:
         """Prepare a rollout and run every update it completes, in the caller's thread."""
-        began = time.perf_counter()
+        clock = self._clock
+        began = clock()
         self._accumulator.add(self._prepare(rollout))
-        self.work.add(time.perf_counter() - began)
+        self.work.add(clock() - began)
         while (batch := self._accumulator.pop()) is not None:
-            began = time.perf_counter()
+            began = clock()
             self._update(batch)
-            self.work.add(time.perf_counter() - began, batch.n_steps * batch.n_trajectories)
+            self.work.add(clock() - began, batch.n_steps * batch.n_trajectories)
             if self._after_update is not None:
-                began = time.perf_counter()
+                began = clock()
                 self._after_update()
-                self.paced.add(time.perf_counter() - began)
+                self.paced.add(clock() - began)
 
     # Threaded use
-    @property
-    def stopping(self) -> bool:
-        return self._stop.is_set()
-
     def start(self) -> None:
         self._stop.clear()
         self.error = None
@@ -99,25 +100,52 @@ class Learner:
         if self.error is not None:
             raise LearnerError(f"the learner thread failed: {self.error!r}") from self.error
 
+    def drain(self) -> None:
+        """Wait until the thread has trained on every queued rollout (or failed: then raise).
+
+        ``learn()`` counts a rollout's env steps when it is queued, so it drains before returning:
+        otherwise those steps would never be trained on, and the runner's memory of their envs would
+        skip them.
+        """
+        queued = self._queue
+        with queued.all_tasks_done:
+            while queued.unfinished_tasks and self._thread is not None and self._thread.is_alive():
+                queued.all_tasks_done.wait(_POLL_S)  # woken by task_done; the timeout re-checks liveness
+        self.check()
+
     def stop(self) -> None:
-        """Stop the thread after its current update and wait for it; queued rollouts are dropped."""
+        """Stop the thread after its current update and wait for it; rollouts still queued are dropped."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
         while not self._queue.empty():
             self._queue.get_nowait()
+            self._queue.task_done()
 
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                began = time.perf_counter()
+                began = self._clock()
                 try:
                     rollout = self._queue.get(timeout=_POLL_S)
                 except queue.Empty:
                     continue
                 finally:
-                    self.starved.add(time.perf_counter() - began)
-                self.feed(rollout)
+                    self.starved.add(self._clock() - began)
+                try:
+                    self.feed(rollout)
+                finally:
+                    self._queue.task_done()
         except BaseException as error:  # re-raised in the main thread by check()
             self.error = error
+
+    # Exact resume
+    def state_dict(self) -> dict[str, Any]:
+        """The trajectories waiting for a full batch (the queue is drained by then)."""
+        return {"pending": self._accumulator.pending()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._accumulator = TrajectoryAccumulator(self._accumulator.batch_size)
+        for batch in state["pending"]:
+            self._accumulator.add(batch)

@@ -40,6 +40,19 @@ class VMPOLoss(NamedTuple):
     weights: th.Tensor
 
 
+MAX_SKIPPED_IN_A_ROW = 5  # updates in a row with a non-finite value before training stops with an error
+
+
+class NonFiniteError(FloatingPointError):
+    """Updates kept producing NaN or inf: training stops rather than corrupt the parameters."""
+
+
+def all_finite(tensors: list[th.Tensor | None]) -> bool:
+    """Whether every value of every tensor is finite (None entries, unused parameters, are skipped)."""
+    present = [t for t in tensors if t is not None]
+    return bool(th.stack([th.isfinite(t).all() for t in present]).all()) if present else True
+
+
 def inverse_softplus(x: float) -> float:
     """Return ``y`` with ``softplus(y) == x``, to initialise the dual parameters (e.g. eta = 1)."""
     if x <= 0:

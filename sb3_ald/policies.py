@@ -238,7 +238,13 @@ class RecurrentSequencePolicy(BasePolicy):
         not known to the actor, so it starts empty here.
         """
         n = obs.shape[0]
-        state = self.join_state(acting_state, self.split_state(self.initial_state(n))[1])
+        return self.state_values(
+            obs, self.join_state(acting_state, self.split_state(self.initial_state(n))[1])
+        )
+
+    def state_values(self, obs: th.Tensor, state: Any) -> th.Tensor:
+        """Unnormalised values [K] of observations [K, ...] continuing the sequences of the full `state`."""
+        n = obs.shape[0]
         values = self.forward_sequence(obs[None], th.zeros(1, n, device=obs.device), state).values[0]
         return self.value_net.unnormalise(values)
 

@@ -95,26 +95,49 @@ class PopArt(nn.Module):
             )
         return 0.5 * ((self.normalise(targets.detach()) - normalised_pred) ** 2).mean()
 
+    def _next_statistics(self, targets: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        targets = targets.detach().to(self.mu).flatten()
+        step = max(self.decay, 1.0 / (self.count.item() + 1))
+        new_mu = (1.0 - step) * self.mu + step * targets.mean()
+        new_nu = (1.0 - step) * self.nu + step * (targets**2).mean()
+        return new_mu, new_nu
+
+    @th.no_grad()
+    def update_stays_finite(self, targets: th.Tensor) -> bool:
+        """Whether :meth:`update` with these targets leaves the statistics finite (huge returns
+        overflow the second moment in float32)."""
+        new_mu, new_nu = self._next_statistics(targets)
+        return bool(th.isfinite(new_mu) and th.isfinite(new_nu) and th.isfinite(self._sigma(new_mu, new_nu)))
+
     @th.no_grad()
     def update(self, targets: th.Tensor) -> None:
         """Move the statistics towards a batch of unnormalised targets, preserving outputs.
 
         The layer is rescaled in place (same Parameter objects and storage), so parameters shared
-        with other processes (HOGWILD!) stay shared. Call it outside of a pending backward pass,
-        as the in-place update bumps the parameters' version counters.
+        with other threads or processes (HOGWILD!) stay shared.
         """
         if targets.numel() == 0:
             raise ValueError("targets must not be empty")
-        targets = targets.detach().to(self.mu).flatten()
-        old_mu, old_sigma = self.mu.clone(), self.std
+        new_mu, new_nu = self._next_statistics(targets)
+        self._rescale(new_mu, new_nu)
         self.count += 1
-        step = max(self.decay, 1.0 / self.count.item())
-        new_mu = (1.0 - step) * self.mu + step * targets.mean()
-        new_nu = (1.0 - step) * self.nu + step * (targets**2).mean()
-        new_sigma = self._sigma(new_mu, new_nu)
 
-        # sigma' (W' x + b') + mu' == sigma (W x + b) + mu
-        self.linear.weight.mul_(old_sigma / new_sigma)
-        self.linear.bias.mul_(old_sigma).add_(old_mu - new_mu).div_(new_sigma)
+    @th.no_grad()
+    def set_statistics(self, mu: th.Tensor, nu: th.Tensor, count: th.Tensor) -> None:
+        """Take another PopArt's statistics, rescaling the layer so that unnormalised outputs are kept.
+
+        The distilled actor follows the learner's statistics this way: its value head keeps
+        predicting the same returns when the learner's scale moves.
+        """
+        self._rescale(mu.to(self.mu), nu.to(self.nu))
+        self.count.copy_(count)
+
+    def _rescale(self, new_mu: th.Tensor, new_nu: th.Tensor) -> None:
+        old_mu, old_sigma = self.mu.clone(), self.std
+        new_sigma = self._sigma(new_mu, new_nu)
+        # sigma' (W' x + b') + mu' == sigma (W x + b) + mu. Through .data: a distill worker's backward
+        # may hold the actor's layer, and HOGWILD! lets it see the rescale rather than fail.
+        self.linear.weight.data.mul_(old_sigma / new_sigma)
+        self.linear.bias.data.mul_(old_sigma).add_(old_mu - new_mu).div_(new_sigma)
         self.mu.copy_(new_mu)
         self.nu.copy_(new_nu)

@@ -16,8 +16,12 @@ per env step.
 from __future__ import annotations
 
 import copy
+import random
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -37,7 +41,14 @@ from sb3_ald.actor import Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.learner import Learner
-from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
+from sb3_ald.losses import (
+    MAX_SKIPPED_IN_A_ROW,
+    NonFiniteError,
+    all_finite,
+    inverse_softplus,
+    vmpo_loss,
+    vtrace,
+)
 from sb3_ald.policies import (
     POLICY_ALIASES,
     RecurrentSequencePolicy,
@@ -83,8 +94,11 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         number of actors (a VecEnv of several envs as ``env``, as rl-zoo3 passes, gives its count).
     :param vec_env_cls: VecEnv class for an env id.
     :param target_update_interval: K_L, learner updates between refreshes of the target (acting) copy.
-    :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1);
-        without it they are plain n-step returns.
+    :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1):
+        rho = pi_target / pi_behaviour, with pi_target the target network's policy, computed in a runner
+        pass over each rollout (which also bootstraps time limits with the target network's values);
+        V-MPO's trust region then holds the online policy to pi_target. Without it the returns are
+        plain n-step returns and the trust region is to the behaviour policy.
     :param initial_eta: initial temperature.
     :param initial_alpha: initial KL multiplier (the paper sweeps 0.1, 0.5, 1, 5).
     :param eps_eta: temperature constraint.
@@ -249,7 +263,10 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self._train_stats = MetricMeans()
         self._acting_time = Throughput()
         self._params_lock = threading.RLock()  # held while parameters change, and while saving them
+        self._publish_lock = threading.Lock()  # versions are unique and increasing, whoever publishes
         self._published: tuple[int, dict[str, th.Tensor]] | None = None  # (version, state dict)
+        self._skipped_updates = 0  # learner updates skipped for a non-finite value
+        self._skipped_in_a_row = 0
         self._acting_version = 0
         self._acting_state: Any = None
         self._runner_states: list[Any] = []
@@ -276,6 +293,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             "_train_stats",
             "_acting_time",
             "_params_lock",
+            "_publish_lock",
             "_published",
             "_acting_state",
             "_runner_states",
@@ -303,14 +321,66 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         """Refresh the copies from freshly set parameters; in VMPO the target is also the acting copy."""
         self._publish_target()
 
-    def get_parameters(self) -> dict[str, dict]:
+    @contextmanager
+    def _consistent(self) -> Iterator[None]:
+        """Hold every parameter update off, at a step boundary: what saves and snapshots take."""
         with self._params_lock:
+            yield
+
+    def get_parameters(self) -> dict[str, dict]:
+        with self._consistent():
             return copy.deepcopy(super().get_parameters())
 
     def save(self, *args: Any, **kwargs: Any) -> None:
-        """SB3's save, holding the parameter lock so a running learner thread cannot half-update them."""
-        with self._params_lock:
+        """SB3's save of a consistent snapshot: no worker thread can half-update what it writes."""
+        with self._consistent():
             super().save(*args, **kwargs)
+
+    # ------------------------------------------------------------------ exact resume
+    def save_replay_buffer(self, path: str | Path) -> None:
+        """Save what ``save`` leaves out and an exact resume needs, as SB3's off-policy algorithms do.
+
+        That is the learner's trajectories waiting for a full batch, the runner's memory per env, the
+        acting copy, its recurrent state and version, the target network and the RNG states (and ALD's
+        replay and pacing counters). ``load(path, env, force_reset=False)`` then
+        ``load_replay_buffer`` continues a run as if it had never stopped; call it between
+        ``learn()`` calls.
+        """
+        with self._consistent():
+            state = self._resume_state()
+        th.save(state, _with_suffix(path))
+
+    def load_replay_buffer(self, path: str | Path) -> None:
+        """Restore what :meth:`save_replay_buffer` wrote, into a model of the same settings."""
+        state = th.load(_with_suffix(path), map_location=self.device, weights_only=False)
+        with self._consistent():
+            self._load_resume_state(state)
+
+    def _resume_state(self) -> dict[str, Any]:
+        return {
+            "learner": self._learner.state_dict(),
+            "runner_states": self._runner_states,
+            "acting_state": self._acting_state,
+            "acting_policy": self.acting_policy.state_dict(),
+            "acting_version": self._acting_version,
+            "published": self._published,
+            "target_policy": self.target_policy.state_dict(),
+            "rng": {
+                "torch": th.get_rng_state(),
+                "numpy": np.random.get_state(),  # noqa: NPY002 (the global generator SB3 seeds)
+                "random": random.getstate(),
+            },
+        }
+
+    def _load_resume_state(self, state: dict[str, Any]) -> None:
+        self._learner.load_state_dict(state["learner"])
+        self._runner_states, self._acting_state = state["runner_states"], state["acting_state"]
+        self.acting_policy.load_state_dict(state["acting_policy"])
+        self._acting_version, self._published = state["acting_version"], state["published"]
+        self.target_policy.load_state_dict(state["target_policy"])
+        th.set_rng_state(state["rng"]["torch"])
+        np.random.set_state(state["rng"]["numpy"])  # noqa: NPY002
+        random.setstate(state["rng"]["random"])
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         _check_action_space(env.action_space, self)
@@ -347,6 +417,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 if log_interval is not None and iteration % log_interval == 0:
                     self.dump_logs(iteration)
+            self._finish_workers()
         finally:
             self._stop_workers()
         self._check_workers()
@@ -374,6 +445,12 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         if self.actors != "vecenv":
             self._start_actors()
 
+    def _finish_workers(self) -> None:
+        """A ``learn()`` that ends normally trains on every rollout it counted before it returns."""
+        self._stop_actors()
+        if self.async_learner:
+            self._learner.drain()
+
     def _stop_workers(self) -> None:
         self._stop_actors()
         self._learner.stop()
@@ -389,9 +466,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             self._learner.feed(rollout)
 
     def close(self) -> None:
-        """Stop the learner thread and any actors, and close the envs (and their subprocesses)."""
-        self._stop_actors()
-        self._learner.stop()
+        """Stop the worker threads and any actors, and close the envs (and their subprocesses)."""
+        self._stop_workers()
         if self.env is not None:
             _close_env(self.env)
 
@@ -420,6 +496,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         logits = th.zeros((n_rollout_steps, n_envs, self.action_space.n), device=device)
         actions = th.zeros((n_rollout_steps, n_envs), dtype=th.long, device=device)
         reward_buf, truncation_values = th.zeros((2, n_rollout_steps, n_envs))
+        final_observations = th.zeros((n_rollout_steps, n_envs, *obs_shape))
         done_buf, truncation_buf = np.zeros((2, n_rollout_steps, n_envs), dtype=bool)
         state = initial_state = self._acting_state
         callback.on_rollout_start()
@@ -448,10 +525,19 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                     for done, info in zip(dones, infos, strict=True)
                 ]
             if truncation_buf[t].any():
-                truncation_values[t] = self._truncation_values(infos, truncation_buf[t], state, n_envs)
+                for i in np.flatnonzero(truncation_buf[t]):
+                    final_observations[t, i] = th.as_tensor(infos[i]["terminal_observation"])
+                truncation_values[t] = self._truncation_values(
+                    final_observations[t], truncation_buf[t], state
+                )
 
             callback.update_locals(locals())
             if not callback.on_step():
+                # The envs moved on and this partial rollout is not trained on: carry on from where the
+                # envs are, and restart every memory there (acting, runner, learner) so none of them
+                # spans the steps that were dropped.
+                self._last_obs, self._last_episode_starts = new_obs, np.ones_like(dones)
+                self._acting_state = state
                 return None
             self._update_info_buffer(infos, dones)
             self._last_obs, self._last_episode_starts = new_obs, dones
@@ -469,23 +555,22 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             terminations=th.as_tensor(done_buf & ~truncation_buf, device=device),
             truncations=th.as_tensor(truncation_buf, device=device),
             truncation_values=truncation_values.to(device),
+            final_observations=final_observations.to(device),
             behaviour_logits=logits,
             initial_state=initial_state,
             env_ids=th.arange(n_envs),
         )
 
     def _truncation_values(
-        self, infos: list[dict], truncated: np.ndarray, state: Any, n_envs: int
+        self, final_observations: th.Tensor, truncated: np.ndarray, state: Any
     ) -> th.Tensor:
-        """The acting copy's value of the final observation of each episode a time limit cut."""
-        idx = np.flatnonzero(truncated)
-        final_obs = th.as_tensor(
-            np.stack([infos[i]["terminal_observation"] for i in idx]), device=self.device
-        )
-        values = th.zeros(n_envs)
+        """The acting copy's value of the final observation of each episode a time limit cut (the
+        runner pass replaces them with the target network's, where it runs)."""
+        idx = th.as_tensor(np.flatnonzero(truncated))
+        values = th.zeros(len(truncated))
         with th.no_grad():
             values[idx] = self.acting_policy.terminal_values(
-                final_obs, index_state(state, th.as_tensor(idx))
+                final_observations[idx].to(self.device), index_state(state, idx)
             ).cpu()
         return values
 
@@ -506,27 +591,56 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
     def _runner_carried_state(self, final_state: Any) -> Any:
         return self.target_policy.split_state(final_state)[1]
 
+    def _needs_runner_pass(self) -> bool:
+        """V-trace needs the target network's policy; Asymm. AC's critic carries its own memory."""
+        return self.use_vtrace or self._runner_states[0] is not None
+
     def _prepare(self, rollout: TrajectoryBatch) -> TrajectoryBatch:
-        """The learner runner: carry its state per env across rollouts, in production order."""
-        if self._runner_states[0] is None:
+        """The learner runner: the target network over each rollout, carrying its state per env across
+        rollouts in production order."""
+        if not self._needs_runner_pass():
             return rollout
         ids = rollout.env_ids.tolist()
         rollout.learner_state = cat_states([self._runner_states[i] for i in ids])
-        steps = rollout.n_steps
         with th.no_grad():
-            out = self.target_policy.forward_sequence(
-                rollout.observations[:steps],
-                rollout.episode_starts[:steps],
-                self._runner_start_state(rollout),
-            )
+            out = self._runner_pass(rollout, self._runner_start_state(rollout))
         self._runner_outputs(rollout, out)
         final = self._runner_carried_state(out.state)
         for column, env_id in enumerate(ids):
             self._runner_states[env_id] = index_state(final, slice(column, column + 1))
         return rollout
 
+    def _runner_pass(self, rollout: TrajectoryBatch, state: Any) -> SequenceOutput:
+        """The target network over the rollout; where a time limit cut an episode, its value of the
+        final observation (from its memory of that episode) replaces the acting copy's bootstrap.
+
+        The sequence is split after each step with a cut, which gives the same outputs as one call.
+        """
+        target, steps = self.target_policy, rollout.n_steps
+        cuts = th.nonzero(rollout.truncations.any(dim=1)).flatten().tolist()
+        pieces, begin = [], 0
+        for end in [*(t + 1 for t in cuts), steps]:
+            if end == begin:
+                continue
+            out = target.forward_sequence(
+                rollout.observations[begin:end], rollout.episode_starts[begin:end], state
+            )
+            pieces.append(out)
+            state = out.state
+            if end - 1 in cuts:
+                cut = th.nonzero(rollout.truncations[end - 1]).flatten()
+                rollout.truncation_values[end - 1, cut] = target.state_values(
+                    rollout.final_observations[end - 1, cut], index_state(state, cut)
+                )
+            begin = end
+        if len(pieces) == 1:
+            return pieces[0]
+        return SequenceOutput(th.cat([p.logits for p in pieces]), th.cat([p.values for p in pieces]), state)
+
     def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
-        """Keep what the target model computed (ALD keeps its logits and values); VMPO needs none."""
+        """Keep the target network's logits: V-trace's pi_target and V-MPO's trust region (ALD keeps its
+        values too)."""
+        rollout.target_logits = out.logits
 
     def _learner_start_state(self, batch: TrajectoryBatch) -> Any:
         return self.learner_model.join_state(batch.initial_state, batch.learner_state)
@@ -605,6 +719,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         loss.backward()
         if self.max_grad_norm is not None:
             stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
+        if not self._finite_update(loss, value_targets, batch, stats):
+            return
         with self._params_lock:
             model.optimizer.step()
             self.dual_optimizer.step()
@@ -622,6 +738,33 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         if self._n_updates % self.target_update_interval == 0:
             self._publish_target()
 
+    def _finite_update(
+        self, loss: th.Tensor, value_targets: th.Tensor, batch: TrajectoryBatch, stats: dict[str, float]
+    ) -> bool:
+        """Whether the loss, the gradients and PopArt's next statistics are finite; else the update is
+        skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training stops with the
+        batch's statistics."""
+        params = [*self.learner_model.parameters(), *self.duals.parameters()]
+        if all_finite([loss, *(p.grad for p in params)]) and self.learner_model.value_net.update_stays_finite(
+            value_targets
+        ):
+            self._skipped_in_a_row = 0
+            return True
+        self._skipped_updates += 1
+        self._skipped_in_a_row += 1
+        if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
+            rewards = batch.rewards
+            losses = ", ".join(f"{key.split('/')[-1]} {value:.4g}" for key, value in stats.items())
+            raise NonFiniteError(
+                f"{self._skipped_in_a_row} learner updates in a row had a non-finite loss, gradient or "
+                f"PopArt statistic; the last batch: rewards in "
+                f"[{rewards.min().item()}, {rewards.max().item()}] "
+                f"(mean {rewards.mean().item()}, {int((~th.isfinite(rewards)).sum())} non-finite), value "
+                f"targets in [{value_targets.min().item()}, {value_targets.max().item()}], "
+                f"losses {losses}"
+            )
+        return False
+
     def _after_learner_update(self) -> None:
         """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""
 
@@ -631,14 +774,25 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
 
     def _publish_target(self) -> None:
         """Copy the online model into the target network; in VMPO the acting copy is that network."""
-        snapshot = self._snapshot(self.learner_model)
-        self.target_policy.load_state_dict(snapshot)
+
+        def snapshot() -> dict[str, th.Tensor]:
+            params = self._snapshot(self.learner_model)
+            self.target_policy.load_state_dict(params)
+            return params
+
         self._offer_acting(snapshot)
 
-    def _offer_acting(self, snapshot: dict[str, th.Tensor]) -> None:
-        """Make a whole state dict the acting copy's next parameters, swapped in between rollouts."""
-        version = 1 if self._published is None else self._published[0] + 1
-        self._published = (version, snapshot)
+    def _offer_acting(self, take_snapshot: Callable[[], dict[str, th.Tensor]]) -> int:
+        """Make a whole state dict the acting copy's next parameters, swapped in between rollouts.
+
+        The snapshot is taken under the publishing lock, so versions are unique and a newer version
+        always holds newer parameters, whichever threads publish. Returns the version.
+        """
+        with self._publish_lock:
+            snapshot = take_snapshot()
+            version = 1 if self._published is None else self._published[0] + 1
+            self._published = (version, snapshot)
+        return version
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
@@ -659,7 +813,13 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self.logger.record("time/learner_sps", learner_sps)
         self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/skipped_updates", self._skipped_updates)
         super().dump_logs(iteration)
+
+
+def _with_suffix(path: str | Path) -> Path:
+    path = Path(path)
+    return path if path.suffix else path.with_suffix(".pt")
 
 
 def _check_action_space(action_space: spaces.Space, algo: object) -> None:

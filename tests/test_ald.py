@@ -172,6 +172,7 @@ def small_batch(n: int, tag: float) -> TrajectoryBatch:
         terminations=th.zeros(t, n, dtype=th.bool),
         truncations=th.zeros(t, n, dtype=th.bool),
         truncation_values=th.zeros(t, n),
+        final_observations=th.zeros(t, n, 2),
         behaviour_logits=th.zeros(t, n, 2),
         initial_state=(th.full((1, n, 4), tag), th.zeros(1, n, 4)),
         env_ids=th.arange(n),

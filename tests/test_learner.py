@@ -18,6 +18,7 @@ def rollout(n_trajectories: int = 2, steps: int = 3) -> TrajectoryBatch:
         terminations=zeros.bool(),
         truncations=zeros.bool(),
         truncation_values=zeros,
+        final_observations=th.zeros(steps, n_trajectories, 1),
         behaviour_logits=th.zeros(steps, n_trajectories, 2),
         initial_state=None,
         env_ids=th.arange(n_trajectories),
