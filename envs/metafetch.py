@@ -131,7 +131,11 @@ class MetaFetchEnv(gym.Env):
         "order" (a permutation of range(K)). Whatever it leaves out is drawn at random."""
         super().reset(seed=seed)
         layout = self._layout(options or {})
-        picks = self.np_random.choice(self._room_cells, size=self.num_objects + 1, replace=False)
+        # cells a fixed layout takes are not drawn for what is left random: no object under the agent
+        fixed = [layout["agent_pos"]] if "agent_pos" in layout else []
+        fixed += list(layout.get("object_positions", []))
+        cells = np.setdiff1d(self._room_cells, fixed) if fixed else self._room_cells
+        picks = self.np_random.choice(cells, size=self.num_objects + 1, replace=False)
         self._pos = layout.get("agent_pos", int(picks[0]))
         self._heading = layout.get("heading", int(self.np_random.integers(4)))
         self._cells[self._objects] = FREE

@@ -206,3 +206,14 @@ def test_render_rgb_array_and_ansi():
     rows = env.render().splitlines()
     assert len(rows) == 9 and rows[0] == "#" * 9
     assert rows[1][1:3] == ".>" and rows[4][4] == "o" and rows[7][7] == "o"
+
+
+@pytest.mark.parametrize("fixed", ["agent_pos", "object_positions"])
+def test_a_fixed_layout_never_puts_an_object_under_the_agent(fixed):
+    env = MetaFetchEnv(num_objects=3)
+    options = (
+        {"agent_pos": (2, 3)} if fixed == "agent_pos" else {"object_positions": [(0, 0), (1, 1), (2, 2)]}
+    )
+    for seed in range(2000):
+        env.reset(seed=seed, options=options)
+        assert env._pos not in env._objects.tolist(), f"seed {seed}: an object under the agent"
