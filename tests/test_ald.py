@@ -133,9 +133,14 @@ def test_without_distill_threads_the_learner_thread_distills_inline():
 
 
 def test_async_target_dprl_is_held():
+    """The learner waits after each update until distillation holds the target, and a worker steps
+    only while below it, so each of the N_D workers overshoots by at most one step."""
     model = make_ald(target_dprl=2.0, n_distill_workers=2)
     model.learn(2048)
-    assert 1.5 <= model._dprl() <= 3.0
+    learned, distilled = model._pacer.learned, model._pacer.distilled
+    one_step = model.distill_batch_size * model.n_steps
+    assert learned > 0
+    assert 2.0 * learned <= distilled <= 2.0 * learned + model.n_distill_workers * one_step
 
 
 def test_hogwild_adam_matches_torch_adam():

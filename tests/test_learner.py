@@ -1,11 +1,14 @@
 """The learner loop's time accounting: working, starved of data, and paced by other workers."""
 
+import threading
 import time
 
 import torch as th
 
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.learner import Learner
+
+DEADLINE_S = 10.0
 
 
 def rollout(n_trajectories: int = 2, steps: int = 3) -> TrajectoryBatch:
@@ -25,23 +28,57 @@ def rollout(n_trajectories: int = 2, steps: int = 3) -> TrajectoryBatch:
     )
 
 
-def test_the_learner_counts_time_without_data_apart_from_work_and_pacing():
-    learner = Learner(
-        prepare=lambda r: r,
-        update=lambda batch: time.sleep(0.05),
-        batch_size=2,
-        queue_size=2,
-        after_update=lambda: time.sleep(0.1),
-    )
+class FakeClock:
+    """Time that moves only when the test's work says so."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_work_and_pacing_are_counted_apart():
+    clock = FakeClock()
+
+    def update(batch):
+        clock.now += 5.0
+
+    def after_update():
+        clock.now += 10.0
+
+    learner = Learner(lambda r: r, update, batch_size=2, queue_size=2, after_update=after_update, clock=clock)
+    learner.feed(rollout())
+    learner.feed(rollout())
+    assert learner.work.total_items == 12
+    assert learner.work.total_seconds == 10.0  # two updates, the runner pass took no time
+    assert learner.paced.total_seconds == 20.0
+
+
+def test_waiting_for_data_counts_as_starved_not_as_work():
+    learner = Learner(lambda r: r, lambda batch: None, batch_size=2, queue_size=2)
     learner.start()
     try:
-        time.sleep(0.3)  # nothing to learn from yet
+        deadline = time.monotonic() + DEADLINE_S
+        while learner.starved.total_seconds == 0.0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert learner.starved.total_seconds > 0.0 and learner.work.total_seconds == 0.0
         learner.put(rollout())
-        time.sleep(0.3)
+        learner.drain()
+        assert learner.work.total_items == 6
     finally:
         learner.stop()
-    assert learner.work.total_items == 6
-    assert 0.04 < learner.work.total_seconds < 0.1
-    assert 0.09 < learner.paced.total_seconds < 0.2
-    # the rest of the 0.6 s the thread ran, it waited on an empty queue
-    assert 0.4 < learner.starved.total_seconds < 0.65
+
+
+def test_drain_waits_for_every_queued_rollout():
+    release = threading.Event()
+    learner = Learner(lambda r: r, lambda batch: release.wait(DEADLINE_S), batch_size=2, queue_size=4)
+    learner.start()
+    try:
+        for _ in range(3):
+            learner.put(rollout())
+        release.set()
+        learner.drain()
+        assert learner.work.total_items == 18
+    finally:
+        learner.stop()

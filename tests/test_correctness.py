@@ -1,0 +1,349 @@
+"""The learner loop under threads: each test pins a defect a review found (issue 11)."""
+
+import io
+import threading
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import torch.nn.functional as F
+from helpers import worker_threads
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_ald  # noqa: F401
+from sb3_ald.ald import ALD
+from sb3_ald.losses import NonFiniteError, vtrace
+from sb3_ald.vmpo import VMPO
+
+SMALL_LEARNER = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
+
+
+def vec_env(n: int = 4, seed: int = 0, **kwargs):
+    return make_vec_env("IMaze-9-v0", n_envs=n, seed=seed, vec_env_cls=DummyVecEnv, **kwargs)
+
+
+def make_ald(n_envs: int = 4, env=None, **kwargs) -> ALD:
+    kwargs = {
+        "n_steps": 8,
+        "batch_size": 4,
+        "seed": 0,
+        "learner_policy_kwargs": SMALL_LEARNER,
+        "n_distill_workers": 2,
+        **kwargs,
+    }
+    return ALD("LstmPolicy", env if env is not None else vec_env(n_envs), **kwargs)
+
+
+def params(module: th.nn.Module) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in module.parameters()]).clone()
+
+
+def first_rollout(model: VMPO):
+    _, callback = model._setup_learn(10_000, None, True, "run", False)
+    return model.collect_rollouts(model.env, callback, model.n_steps)
+
+
+# ---------------------------------------------------------------------- 1. V-trace in VMPO
+def test_vmpo_vtrace_uses_the_target_network_for_rho():
+    model = VMPO("LstmPolicy", vec_env(), n_steps=8, batch_size=4, seed=0, async_learner=False)
+    batch = model._prepare(first_rollout(model))
+    # the runner pass ran: the target network's logits, here equal to the acting copy's
+    assert batch.target_logits is not None
+    th.testing.assert_close(batch.target_logits, batch.behaviour_logits)
+    model.use_vtrace = False
+    plain = model._learner_loss(batch)[1]
+    model.use_vtrace = True
+    same = model._learner_loss(batch)[1]
+    th.testing.assert_close(same, plain)  # behaviour == target: rho = 1, nothing to correct
+
+    batch.behaviour_logits = th.randn_like(batch.behaviour_logits)
+    corrected = model._learner_loss(batch)[1]
+    model.use_vtrace = False
+    assert not th.allclose(corrected, model._learner_loss(batch)[1])
+    # and what it computes is V-trace with rho = pi_target / pi_behaviour
+    actions = batch.actions[..., None]
+    with th.no_grad():
+        values = model.policy.predict_values(batch.observations, batch.episode_starts, batch.initial_state)
+    expected = vtrace(
+        F.log_softmax(batch.behaviour_logits, -1).gather(-1, actions)[..., 0],
+        F.log_softmax(batch.target_logits, -1).gather(-1, actions)[..., 0],
+        batch.rewards,
+        values[:-1],
+        values[-1],
+        batch.terminations,
+        batch.truncations,
+        model.gamma,
+        truncation_values=batch.truncation_values,
+    )
+    th.testing.assert_close(corrected, expected.vs)
+
+
+# ---------------------------------------------------------------------- 3. consistent checkpoints
+def slow_applies(model: ALD, record: dict) -> None:
+    """Make each distill apply take time in the middle (a save in between would tear it) and record,
+    per step, the actor after the apply and after the step's publishing (which rescales its value
+    layer to the learner's PopArt statistics): the two whole states a save may see."""
+    optimizer, apply = model.policy.optimizer, model.policy.optimizer.apply
+    distiller = model._distiller
+    half, after_step = len(distiller._params) // 2, distiller._after_step
+
+    def apply_in_two(grads):
+        apply([g if i < half else None for i, g in enumerate(grads)])
+        threading.Event().wait(0.002)
+        apply([g if i >= half else None for i, g in enumerate(grads)])
+        steps = {int(s["step"]) for s in optimizer.state.values()}
+        if len(steps) == 1:  # with one worker, always
+            record.setdefault(steps.pop(), []).append(params(model.policy))
+
+    def publish_and_record(count):
+        after_step(count)
+        record.setdefault(count, []).append(params(model.policy))
+
+    optimizer.apply, distiller._after_step = apply_in_two, publish_and_record
+
+
+class SaveEvery(BaseCallback):
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every, self.saved = every, []
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            buffer = io.BytesIO()
+            self.model.save(buffer)
+            self.saved.append(buffer)
+        return True
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_saves_while_distill_workers_run_are_whole_distill_steps(workers):
+    model = make_ald(n_distill_workers=workers, actor_update_interval=1, target_dprl=4.0)
+    record: dict = {}
+    slow_applies(model, record)
+    saver = SaveEvery(every=8)
+    model.learn(1024, callback=saver)
+    assert len(saver.saved) >= 20 and len(record) > 10
+    for buffer in saver.saved:
+        buffer.seek(0)
+        loaded = ALD.load(buffer)
+        steps = {int(s["step"]) for s in loaded.policy.optimizer.state.values()}
+        assert len(steps) == 1, f"a save caught an update half-applied: per-parameter steps {steps}"
+        (step,) = steps
+        if workers == 1 and step:  # one writer: the saved actor is one recorded after that many steps
+            saved = params(loaded.policy)
+            assert any(th.equal(saved, actor) for actor in record[step])
+
+
+# ---------------------------------------------------------------------- 4. publish versions
+def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
+    model = make_ald(async_learner=False)
+    first = model._published[0]
+    offers = []
+    clock = iter(range(10**6))
+    mine = threading.local()
+
+    def snapshot():
+        mine.tick = next(clock)  # taken in the order the snapshots are
+        return {"tick": th.tensor(mine.tick)}
+
+    def offer():
+        for _ in range(50):
+            offers.append((model._offer_acting(snapshot), mine.tick))
+            model._offer_actor()  # the distill workers' path, racing the others
+
+    threads = [threading.Thread(target=offer) for _ in range(8)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    versions = sorted(v for v, _ in offers)
+    assert len(set(versions)) == len(versions) == 400
+    assert model._published[0] == first + 800  # none lost: 400 offers and 400 actors
+    ticks = [tick for _, tick in sorted(offers)]
+    assert ticks == sorted(ticks)  # a higher version always holds a later snapshot
+
+
+# ---------------------------------------------------------------------- 5. drain on return
+def test_learn_trains_on_every_counted_rollout_and_the_runner_memory_has_no_hole():
+    model = make_ald(target_update_interval=10**6, target_dprl=None, n_distill_workers=1)
+    submitted = []
+    submit, update = model._submit, model._learner_update
+
+    def record(rollout):
+        submitted.append((rollout.observations[:-1].clone(), rollout.episode_starts[:-1].clone()))
+        submit(rollout)
+
+    def slow_update(batch):
+        threading.Event().wait(0.02)  # the queue fills while the learner works
+        update(batch)
+
+    model._submit, model._learner._update = record, slow_update
+    model.learn(320)
+    model.learn(320, reset_num_timesteps=False)
+    trained = model._learner.work.total_items + sum(
+        b.n_steps * b.n_trajectories for b in model._learner._accumulator.pending()
+    )
+    assert trained == model.num_timesteps == 640
+    state = model.target_policy.initial_state(4)
+    with th.no_grad():
+        for obs, starts in submitted:
+            state = model.target_policy.forward_sequence(obs, starts, state).state
+    carried = model.target_policy.initial_state(4)
+    for i, column in enumerate(model._runner_states):
+        carried.states[:, :, i] = column.states[:, :, 0]
+        carried.valid[:, i] = column.valid[:, 0]
+    th.testing.assert_close(carried.states, state.states, atol=1e-5, rtol=1e-5)
+    assert th.equal(carried.valid, state.valid)
+
+
+# ---------------------------------------------------------------------- 6. PopArt and the replay
+def test_replay_keeps_unnormalised_targets_and_the_actor_follows_the_learner_scale():
+    model = make_ald(async_learner=False)
+    batch = model._prepare(first_rollout(model))
+    with th.no_grad():
+        expected = model.target_policy.predict_values(
+            batch.observations[:-1], batch.episode_starts[:-1], model.target_policy.initial_state(4)
+        )
+    stored = model.replay._storage.target_values[:, :4]
+    th.testing.assert_close(stored, expected, atol=1e-5, rtol=1e-5)
+
+    # the learner's scale moves: the actor takes it without changing the returns it predicts
+    obs, starts, state = batch.observations[:-1], batch.episode_starts[:-1], batch.initial_state
+    with th.no_grad():
+        before = model.policy.predict_values(obs, starts, state)
+    model.learner.value_net.update(th.full((64,), 50.0))
+    model._offer_actor()
+    assert model.policy.value_net.mean == model.learner.value_net.mean
+    with th.no_grad():
+        th.testing.assert_close(model.policy.predict_values(obs, starts, state), before, atol=1e-4, rtol=1e-4)
+
+
+def test_time_limits_bootstrap_from_the_target_learner():
+    env = vec_env(2, env_kwargs={"max_episode_steps": 5})
+    model = make_ald(env=env, async_learner=False)
+    rollout = first_rollout(model)
+    assert rollout.truncations.any()
+    acting = rollout.truncation_values.clone()
+    batch = model._prepare(rollout)
+    target = model.target_policy
+    for t, b in th.nonzero(batch.truncations).tolist():
+        with th.no_grad():
+            out = target.forward_sequence(
+                batch.observations[: t + 1, b : b + 1],
+                batch.episode_starts[: t + 1, b : b + 1],
+                target.initial_state(1),
+            )
+            value = target.state_values(batch.final_observations[t, b : b + 1], out.state)
+        th.testing.assert_close(batch.truncation_values[t, b], value[0], atol=1e-5, rtol=1e-5)
+        assert batch.truncation_values[t, b] != acting[t, b]  # the actor's guess is replaced
+
+
+# ---------------------------------------------------------------------- 7. the smaller ones
+def test_ald_learn_takes_sb3_positional_arguments(tmp_path):
+    model = make_ald(async_learner=False, tensorboard_log=str(tmp_path))
+    assert model.learn(64, None, 1, "positional") is model
+    assert (tmp_path / "positional_1").is_dir()
+
+
+def test_close_stops_the_distill_threads():
+    model = make_ald()
+    model._start_workers()
+    assert any(t.name.startswith("sb3-ald-distill") for t in worker_threads())
+    model.close()
+    assert worker_threads() == []
+
+
+class StopAt(BaseCallback):
+    def __init__(self, at: int) -> None:
+        super().__init__()
+        self.at, self.new_obs = at, None
+
+    def _on_step(self) -> bool:
+        if self.n_calls == self.at:
+            self.new_obs = self.locals["new_obs"].copy()
+            return False
+        return True
+
+
+def test_a_callback_stop_mid_rollout_leaves_acting_in_step_with_the_envs():
+    model = make_ald(async_learner=False)
+    stop = StopAt(at=3)
+    model.learn(1000, callback=stop)
+    np.testing.assert_array_equal(model._last_obs, stop.new_obs)  # where the envs are
+    assert model._last_episode_starts.all()  # every memory restarts there: none spans dropped steps
+    model.learn(64, reset_num_timesteps=False)
+
+
+# ---------------------------------------------------------------------- non-finite values
+class RewardAt(gym.Wrapper):
+    """Reward `value` on the `at`-th step of each env (`every`: on every step from then on)."""
+
+    def __init__(self, env: gym.Env, value: float, at: int = 10, every: bool = False) -> None:
+        super().__init__(env)
+        self.value, self.at, self.every, self._t = value, at, every, 0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._t += 1
+        if self._t == self.at or (self.every and self._t > self.at):
+            reward = self.value
+        return obs, reward, terminated, truncated, info
+
+
+def test_a_nan_reward_skips_that_update_and_training_goes_on():
+    env = vec_env(4, wrapper_class=RewardAt, wrapper_kwargs={"value": float("nan")})
+    model = make_ald(env=env, async_learner=False)
+    model.learn(512)
+    assert model._skipped_updates >= 1 and model._n_updates > 0
+    for module in (model.policy, model.learner):
+        assert th.isfinite(params(module)).all()
+    assert th.isfinite(model.learner.value_net.mean) and th.isfinite(model.learner.value_net.std)
+
+
+@pytest.mark.parametrize("async_learner", [True, False])
+def test_huge_rewards_stop_training_with_the_batch_statistics(async_learner):
+    env = vec_env(4, wrapper_class=RewardAt, wrapper_kwargs={"value": 1e30, "at": 1, "every": True})
+    model = make_ald(env=env, async_learner=async_learner)
+    before = params(model.learner)
+    with pytest.raises(Exception, match=r"in a row .* rewards in \[") as raised:
+        model.learn(2048)
+    error = raised.value if isinstance(raised.value, NonFiniteError) else raised.value.__cause__
+    assert isinstance(error, NonFiniteError)
+    th.testing.assert_close(params(model.learner), before, rtol=0, atol=0)  # never reached the parameters
+    assert worker_threads() == []
+
+
+# ---------------------------------------------------------------------- exact resume
+@pytest.mark.parametrize("algo", ["ald", "vmpo"])
+def test_save_load_and_replay_resume_bit_identically(tmp_path, algo):
+    def make():
+        env = vec_env(3)
+        if algo == "ald":
+            return make_ald(env=env, async_learner=False)
+        return VMPO(
+            "AsymmetricPolicy",
+            env,
+            n_steps=8,
+            batch_size=4,
+            seed=0,
+            async_learner=False,
+            policy_kwargs={"critic_kwargs": SMALL_LEARNER},
+        )
+
+    cls = ALD if algo == "ald" else VMPO
+    whole = make()
+    whole.learn(480)
+    split = make()
+    split.learn(240)
+    split.save(tmp_path / "model")
+    split.save_replay_buffer(tmp_path / "resume")
+    resumed = cls.load(tmp_path / "model", env=split.env, force_reset=False)
+    resumed.load_replay_buffer(tmp_path / "resume")
+    resumed.learn(240, reset_num_timesteps=False)
+    assert resumed.num_timesteps == whole.num_timesteps
+    modules = ["policy"] + (["learner"] if algo == "ald" else [])
+    for name in modules:
+        th.testing.assert_close(params(getattr(resumed, name)), params(getattr(whole, name)), rtol=0, atol=0)
