@@ -9,7 +9,9 @@
 - ``envs``: raw env steps per second;
 - ``pool``: env steps per second that the main process takes from ``--actors`` LSTM actors at
   batch 1 on an actor pool, with no learner, on local processes and on a local Ray cluster (when Ray
-  is installed): the engines' overhead, side by side; and each pool's start-up time.
+  is installed): the engines' overhead, side by side; and each pool's start-up time;
+- ``soak``: ALD on ``--actors`` actor processes for ``--minutes`` while a random actor is killed every
+  ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.soak`; not in ``all``).
 
 Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
 (and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
@@ -250,15 +252,20 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("what", choices=("actor", "learner", "distill", "envs", "pool", "all"))
+    parser.add_argument("what", choices=("actor", "learner", "distill", "envs", "pool", "soak", "all"))
     parser.add_argument("--env", default="IMaze-9-v0")
     parser.add_argument("--seconds", type=float, default=2.0, help="wall time per candidate per round")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8], help="N_D values for distill")
     parser.add_argument("--env-steps", type=int, default=200_000, help="steps per run for envs")
     parser.add_argument("--actors", type=int, default=8, help="actors for pool")
+    parser.add_argument("--minutes", type=float, default=10.0, help="soak duration")
+    parser.add_argument("--kill-every", type=float, default=5.0, help="soak: seconds between actor kills")
     parser.add_argument("--out", type=Path, help="write the figures as JSON here")
     args = parser.parse_args(argv)
+    if args.what == "soak":
+        _report_soak(args)
+        return
 
     th.set_num_threads(1)
     benches = {
@@ -284,6 +291,20 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {key + ' start-up (s)':60s} {seconds:>12.1f}")
     if args.out:
         report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), **results}
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
+        print(f"wrote {args.out}")
+
+
+def _report_soak(args: argparse.Namespace) -> None:
+    from sb3_ald.soak import soak
+
+    result = soak(args.minutes, args.env, args.actors, args.kill_every)
+    for key, value in result.items():
+        if key != "rss_samples_mb":
+            print(f"  {key:28s} {value}")
+    if args.out:
+        report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), "soak": result}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
         print(f"wrote {args.out}")

@@ -1,0 +1,149 @@
+"""The soak: ALD on actor processes for minutes while actors are killed, checkpoints written and a
+run resumed from one (``python -m sb3_ald.bench soak --minutes M``).
+
+It trains the CPU preset of ``experiments/ald_cpu.yml`` with ``n_actors`` actor processes, SIGKILLs
+a random actor every ``kill_every_s`` seconds, saves the model and its replay
+(:meth:`~sb3_ald.vmpo.VMPO.save_replay_buffer`) every ``checkpoint_every`` env steps, and halfway
+through stops, loads the halfway checkpoint into a new model and goes on with it. It reports what
+reliability is made of: env steps, actors killed and replaced, env steps lost, checkpoints written
+and reloaded, non-finite updates skipped, the main process's RSS after warm-up and at the end, and
+the success rate (and when it first reached 0.9).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_ald.ald import ALD
+
+_PRESETS = Path(__file__).resolve().parent.parent / "experiments"
+
+
+def rss_mb() -> float:
+    """The resident set size of this process (Linux), in MB."""
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+class _Faults(BaseCallback):
+    """Kills actors, writes checkpoints, samples RSS and success; stops at a wall-clock deadline."""
+
+    def __init__(self, deadline: float, kill_every_s: float, checkpoint_every: int, directory: Path) -> None:
+        super().__init__()
+        self.deadline, self.kill_every_s = deadline, kill_every_s
+        self.checkpoint_every, self.directory = checkpoint_every, directory
+        self.killed = 0
+        self.checkpoints: list[Path] = []
+        self.rss: list[tuple[float, float]] = []
+        self.reached: tuple[int, float] | None = None
+        self.began = time.monotonic()
+        self._rng = random.Random(0)
+        self._next_kill = self.began + kill_every_s
+        self._next_checkpoint = checkpoint_every
+        self._next_sample = self.began
+        self.restarts = self.lost_steps = 0  # of the pool of the current learn()
+
+    def _on_step(self) -> bool:
+        now = time.monotonic()
+        pool = self.model._actor_pool
+        if pool is not None:
+            self.restarts, self.lost_steps = pool.restarts, pool.lost_steps
+            if now >= self._next_kill and pool.pids:
+                os.kill(self._rng.choice(pool.pids), signal.SIGKILL)
+                self.killed += 1
+                self._next_kill = now + self.kill_every_s
+        if self.num_timesteps >= self._next_checkpoint:
+            self._next_checkpoint += self.checkpoint_every
+            self.checkpoints.append(checkpoint(self.model, self.directory / f"step_{self.num_timesteps}"))
+        if now >= self._next_sample:
+            self._next_sample = now + 5.0
+            self.rss.append((now - self.began, rss_mb()))
+            successes = self.model.ep_success_buffer
+            if self.reached is None and len(successes) == successes.maxlen and np.mean(successes) >= 0.9:
+                self.reached = (self.num_timesteps, now - self.began)
+        return now < self.deadline
+
+
+def checkpoint(model: ALD, path: Path) -> Path:
+    model.save(path)
+    model.save_replay_buffer(path.with_suffix(".replay.pt"))
+    return path.with_suffix(".zip")
+
+
+def soak(
+    minutes: float,
+    env_id: str = "IMaze-9-v0",
+    n_actors: int = 8,
+    kill_every_s: float = 5.0,
+    checkpoint_every: int = 250_000,
+    seed: int = 0,
+) -> dict[str, Any]:
+    params = yaml.safe_load((_PRESETS / "ald_cpu.yml").read_text())[env_id]
+    params = {k: v for k, v in params.items() if k not in ("n_envs", "n_timesteps")}
+    seconds = 60.0 * minutes
+    with tempfile.TemporaryDirectory(prefix="sb3-ald-soak-") as scratch:
+        directory = Path(scratch)
+        model = ALD(
+            env=env_id, seed=seed, actors="processes", n_envs=n_actors, max_actor_restarts=10**9, **params
+        )
+        faults = _Faults(time.monotonic() + seconds / 2, kill_every_s, checkpoint_every, directory)
+        restarts = lost_steps = 0
+        for half in range(2):
+            model.learn(10**12, callback=faults, reset_num_timesteps=half == 0)
+            restarts, lost_steps = restarts + faults.restarts, lost_steps + faults.lost_steps
+            if half == 0:  # resume from a checkpoint, as after a crash
+                halfway = checkpoint(model, directory / "halfway")
+                steps, skipped = model.num_timesteps, model._skipped_updates + model._distiller.skipped
+                model.close()
+                model = ALD.load(halfway, env=gym.make(env_id), force_reset=False)
+                model.load_replay_buffer(halfway.with_suffix(".replay.pt"))
+                assert model.num_timesteps == steps
+                faults.deadline = time.monotonic() + seconds / 2
+        skipped += model._skipped_updates + model._distiller.skipped
+        success = float(np.mean(model.ep_success_buffer)) if model.ep_success_buffer else None
+        env_steps = model.num_timesteps
+        model.close()
+        reloaded = 0
+        probe = gym.make(env_id)
+        for path in [*faults.checkpoints, halfway]:
+            loaded = ALD.load(path)
+            loaded.load_replay_buffer(path.with_suffix(".replay.pt"))
+            loaded.predict(probe.reset(seed=0)[0])
+            reloaded += 1
+    warm = [rss for t, rss in faults.rss if t >= seconds / 4] or [faults.rss[-1][1]]
+    return {
+        "minutes": minutes,
+        "env_id": env_id,
+        "n_actors": n_actors,
+        "kill_every_s": kill_every_s,
+        "env_steps": env_steps,
+        "actors_killed": faults.killed,
+        "actors_replaced": restarts,
+        "env_steps_lost": lost_steps,
+        "lost_per_killed_actor": lost_steps / max(faults.killed, 1),
+        "n_steps": params["n_steps"],
+        "checkpoints_written": len(faults.checkpoints) + 1,
+        "checkpoints_reloaded": reloaded,
+        "resumed_at_env_steps": steps,
+        "non_finite_skipped": skipped,
+        "rss_mb_after_warmup": warm[0],
+        "rss_mb_end": faults.rss[-1][1],
+        "rss_growth": faults.rss[-1][1] / warm[0] - 1.0,
+        "final_success_rate": success,
+        "reached_0.9_at": faults.reached and {"env_steps": faults.reached[0], "wall_s": faults.reached[1]},
+        "rss_samples_mb": faults.rss,
+    }
