@@ -3,6 +3,7 @@ with continuous actions, an interrupting callback."""
 
 import os
 import threading
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -129,3 +130,13 @@ def children() -> list:
 def worker_threads() -> list[threading.Thread]:
     """The threads sb3-ald starts (learner, distill workers) that are still alive."""
     return [t for t in threading.enumerate() if t.name.startswith("sb3-ald-")]
+
+
+def wait_until(condition, timeout: float, message: str, poll=lambda: time.sleep(0.05)) -> None:
+    """Call `poll` until `condition()` holds; fail with `message` after `timeout` seconds (a deadline
+    generous enough for a busy machine, never a measurement)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{message} (waited {timeout} s)")
+        poll()

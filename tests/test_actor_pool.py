@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import FAILING_ID, RECALL_ID, Interrupt, StopAtSuccess, children, worker_threads
+from helpers import FAILING_ID, RECALL_ID, Interrupt, StopAtSuccess, children, wait_until, worker_threads
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -31,6 +31,24 @@ def spec(policy_class=LstmPolicy, policy_kwargs=None, env_id="IMaze-9-v0", n_ste
     return ActorSpec(
         gym.spec(env_id), policy_class, policy_kwargs or {}, env.observation_space, env.action_space, n_steps
     )
+
+
+def next_from(pool, actor_id: int, version: int | None = None, incarnation: int | None = None):
+    """The next trajectory from this actor (with these parameters, from this incarnation), skipping others."""
+    found = []
+
+    def arrived() -> bool:
+        trajectory = pool.next(0.1)
+        if trajectory is not None and trajectory.actor_id == actor_id:
+            if version in (None, trajectory.version) and incarnation in (None, trajectory.incarnation):
+                found.append(trajectory)
+        return bool(found)
+
+    # actors may take seconds to start on a busy machine
+    wait_until(
+        arrived, 60, f"no trajectory from actor {actor_id} (parameters {version}, start {incarnation})"
+    )
+    return found[0]
 
 
 def make_ald(n_envs: int = 2, **kwargs) -> ALD:
@@ -104,14 +122,16 @@ def test_an_actor_trajectory_is_what_the_sequence_model_computes(policy_class, p
     th.testing.assert_close(out.logits, batch.behaviour_logits, atol=1e-5, rtol=1e-4)
 
 
-def test_an_actor_reports_episodes_like_a_vec_env():
+def test_an_actor_reports_episodes_like_a_vec_env(monkeypatch):
     actor = ActorLoop(spec(n_steps=500), actor_id=0, seed=0)
+    clock = iter([10.0, 12.5])  # the CPU clock read before and after the trajectory
+    monkeypatch.setattr(time, "thread_time", lambda: next(clock))
     trajectory = actor.rollout()
     done_infos = [info for info, done in zip(trajectory.infos, trajectory.dones, strict=True) if done]
     assert done_infos, "IMaze-9 episodes end within 500 random steps"
     for info in done_infos:
         assert {"episode", "terminal_observation", "TimeLimit.truncated", "is_success"} <= set(info)
-    assert trajectory.cpu_seconds > 0
+    assert trajectory.cpu_seconds == 2.5
 
 
 def test_states_round_trip_through_numpy():
@@ -147,29 +167,21 @@ def test_a_pool_replaces_a_killed_actor_and_counts_what_it_lost(caplog):
     pool = ProcessActorPool(spec(), n_actors=2, max_restarts=1, seed=0)
     policy = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
     pool.start(policy.state_dict(), version=1)
-
-    def next_from(actor_id, version):
-        deadline = time.monotonic() + 60  # actors may take seconds to start on a busy machine
-        while time.monotonic() < deadline:
-            trajectory = pool.next(0.1)
-            if trajectory is not None and (trajectory.actor_id, trajectory.version) == (actor_id, version):
-                return trajectory
-        raise AssertionError(f"no trajectory from actor {actor_id} with parameters {version}")
-
     try:
-        assert next_from(0, 1).incarnation == 0
+        assert next_from(pool, 0, version=1).incarnation == 0
         victim = pool.pids[0]
         os.kill(victim, signal.SIGKILL)
         with caplog.at_level(logging.WARNING, logger="sb3_ald"):
-            while pool.restarts == 0:
-                pool.next(0.1)
+            wait_until(
+                lambda: pool.restarts > 0, 60, "the killed actor was not replaced", lambda: pool.next(0.1)
+            )
         assert "actor 0 died" in caplog.text and "exit code -9" in caplog.text
         assert victim not in pool.pids and len(pool.pids) == 2
         # at most the trajectory it was stepping (or holding for want of a credit) is lost
         assert 0 <= pool.lost_steps <= spec().n_steps
         pool.publish(policy.state_dict(), version=2)
-        assert next_from(0, 2).incarnation == 1  # the replacement, with the new parameters
-        assert next_from(1, 2).incarnation == 0
+        assert next_from(pool, 0, version=2).incarnation == 1  # the replacement, with the new parameters
+        assert next_from(pool, 1, version=2).incarnation == 0
     finally:
         pool.stop()
     assert children() == []

@@ -3,6 +3,7 @@
 import json
 
 import gymnasium as gym
+import pytest
 
 import sb3_ald  # noqa: F401
 from envs.bench import main as env_bench_main
@@ -58,9 +59,23 @@ def test_env_bench_writes_its_table(tmp_path):
 
 
 def test_pool_bench_compares_processes_with_ray(tmp_path):
+    pytest.importorskip("ray")
     out = tmp_path / "pool.json"
     main(["pool", "--seconds", "0.5", "--rounds", "1", "--actors", "2", "--out", str(out)])
     pool = json.loads(out.read_text())["pool"]
     assert set(pool["median_sps"]) == {"processes (2 actors)", "ray (2 actors)"}
     assert all(v > 0 for v in pool["median_sps"].values())
     assert pool["ratios"]["processes / ray"] > 0 and all(s > 0 for s in pool["startup_s"].values())
+
+
+def test_pool_bench_runs_on_processes_alone_without_ray(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a)
+    )
+    out = tmp_path / "pool.json"
+    main(["pool", "--seconds", "0.5", "--rounds", "1", "--actors", "2", "--out", str(out)])
+    pool = json.loads(out.read_text())["pool"]
+    assert set(pool["median_sps"]) == {"processes (2 actors)"} and "ratios" not in pool
