@@ -203,6 +203,8 @@ def _actor_main(
             pass
     finally:
         conn.close()
+        if actor is not None:
+            actor.close()
 
 
 def _alive(pid: int) -> bool:

@@ -4,12 +4,14 @@ Each Ray actor holds an :class:`~sb3_ald.actor.ActorLoop` and answers ``rollout`
 keeps two calls in flight per actor, so an actor steps again while its last trajectory travels.
 A parameter broadcast is one ``ray.put``; each call carries the reference (boxed in a list, so Ray
 does not fetch it for every call) and the actor fetches it only when the version changed.
-An actor whose env raised reports the steps it loses; one killed from outside cannot, so its
-partial trajectory is missing from ``lost_steps``.
+An actor whose env raised reports the steps it loses and closes its env; one killed from outside
+cannot, so its partial trajectory is missing from ``lost_steps``. The pool asks every actor to close
+its env before it kills it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import time
 from collections import deque
@@ -23,6 +25,7 @@ from sb3_ald.actor_pool import ActorPool
 _IN_FLIGHT = 2
 _TRAJECTORIES_PER_CALL = 4  # each call costs the driver about a millisecond
 _STOP_TIMEOUT_S = 10.0
+_CLOSE_TIMEOUT_S = 10.0
 _INSTALL_HINT = "actors='ray' needs Ray, which is the optional extra sb3-ald[ray]: pip install 'sb3-ald[ray]'"
 
 
@@ -38,6 +41,7 @@ class RayActor:
     def __init__(self, spec: ActorSpec, actor_id: int, seed: int, incarnation: int) -> None:
         th.set_num_threads(1)  # the paper's actors are single-threaded processes
         self.actor = ActorLoop(spec, actor_id, seed, incarnation)
+        self._closed = False
 
     def rollout(self, params: list[Any], version: int, count: int) -> list[Trajectory | ActorFailure]:
         """``count`` trajectories, or those before a failure and then the failure."""
@@ -51,7 +55,15 @@ class RayActor:
                 trajectories.append(self.actor.rollout())
         except Exception:
             trajectories.append(self.actor.failure())
+            with contextlib.suppress(Exception):  # a broken env may not close either: its error is reported
+                self.close()  # the pool replaces a failed actor
         return trajectories
+
+    def close(self) -> None:
+        """Close the env, once (a failed actor closes it itself; the pool asks the others at stop)."""
+        if not self._closed:
+            self._closed = True
+            self.actor.close()
 
 
 class RayActorPool(ActorPool):
@@ -125,10 +137,13 @@ class RayActorPool(ActorPool):
         return self._ready.popleft() if self._ready else None
 
     def stop(self) -> None:
-        """Kill every actor and wait until Ray reports each one dead (``ray.kill`` only asks)."""
+        """Close every actor's env (after its calls in flight), kill every actor, and wait until Ray
+        reports each one dead (``ray.kill`` only asks)."""
         import ray
 
         handles = [h for h in getattr(self, "_handles", []) if h is not None]
+        closes = [handle.close.remote() for handle in handles]
+        ray.wait(closes, num_returns=len(closes), timeout=_CLOSE_TIMEOUT_S)  # then kill, closed or not
         for handle in handles:
             ray.kill(handle, no_restart=True)
         deadline = time.monotonic() + _STOP_TIMEOUT_S

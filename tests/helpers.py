@@ -65,9 +65,24 @@ class FailingRecallEnv(RecallEnv):
         return super().step(action)
 
 
+class ClosingRecallEnv(FailingRecallEnv):
+    """FailingRecallEnv that appends its process id to the file `closed` when it is closed; with the
+    default `fail_at=0` it never fails (steps count from 1)."""
+
+    def __init__(self, closed: str, delay: int = 5, fail_at: int = 0, once: str | None = None) -> None:
+        super().__init__(delay, fail_at, once)
+        self.closed = closed
+
+    def close(self) -> None:
+        with open(self.closed, "a") as file:
+            file.write(f"{os.getpid()}\n")
+        super().close()
+
+
 # Actor processes make their envs from a spec, so the test envs are registered.
 RECALL_ID, FAILING_ID = "sb3-ald-tests/Recall-v0", "sb3-ald-tests/FailingRecall-v0"
-for _id, _entry in ((RECALL_ID, RecallEnv), (FAILING_ID, FailingRecallEnv)):
+CLOSING_ID = "sb3-ald-tests/ClosingRecall-v0"
+for _id, _entry in ((RECALL_ID, RecallEnv), (FAILING_ID, FailingRecallEnv), (CLOSING_ID, ClosingRecallEnv)):
     if _id not in gym.registry:
         gym.register(_id, entry_point=_entry)
 

@@ -1,5 +1,6 @@
 """The actor pool: actors at batch 1 in their own processes (and on Ray), faults, SB3's contract."""
 
+import dataclasses
 import logging
 import os
 import signal
@@ -10,7 +11,16 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import FAILING_ID, RECALL_ID, Interrupt, StopAtSuccess, children, wait_until, worker_threads
+from helpers import (
+    CLOSING_ID,
+    FAILING_ID,
+    RECALL_ID,
+    Interrupt,
+    StopAtSuccess,
+    children,
+    wait_until,
+    worker_threads,
+)
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -21,6 +31,7 @@ from sb3_ald.actor import ActorLoop, ActorSpec, numpy_state, torch_state, trajec
 from sb3_ald.actor_pool import ActorPoolError, ProcessActorPool, SharedParameters, _context
 from sb3_ald.ald import ALD
 from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
+from sb3_ald.ray_pool import RayActorPool
 from sb3_ald.vmpo import VMPO
 
 SMALL_GTRXL = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
@@ -31,6 +42,26 @@ def spec(policy_class=LstmPolicy, policy_kwargs=None, env_id="IMaze-9-v0", n_ste
     return ActorSpec(
         gym.spec(env_id), policy_class, policy_kwargs or {}, env.observation_space, env.action_space, n_steps
     )
+
+
+def closing_spec(tmp_path: Path, **env_kwargs) -> ActorSpec:
+    """Actors on ClosingRecallEnv, which appends its process id to tmp_path / "closed" when closed."""
+    env = gym.make(RECALL_ID)
+    env_spec = dataclasses.replace(
+        gym.spec(CLOSING_ID), kwargs={"closed": str(tmp_path / "closed"), **env_kwargs}
+    )
+    return ActorSpec(env_spec, LstmPolicy, {}, env.observation_space, env.action_space, n_steps=8)
+
+
+def recall_policy() -> LstmPolicy:
+    env = gym.make(RECALL_ID)
+    return LstmPolicy(env.observation_space, env.action_space, lambda _: 0)
+
+
+def closed_by(tmp_path: Path) -> list[int]:
+    """The process ids that closed a ClosingRecallEnv, once per close."""
+    path = tmp_path / "closed"
+    return [int(line) for line in path.read_text().split()] if path.exists() else []
 
 
 def next_from(pool, actor_id: int, version: int | None = None, incarnation: int | None = None):
@@ -185,6 +216,24 @@ def test_a_pool_replaces_a_killed_actor_and_counts_what_it_lost(caplog):
     finally:
         pool.stop()
     assert children() == []
+
+
+def test_actor_processes_close_their_envs_when_they_fail_or_stop(tmp_path):
+    # one actor breaks at its 12th step (both may, if they get there together)
+    pool = ProcessActorPool(closing_spec(tmp_path, fail_at=12, once=str(tmp_path / "failed")), 2, 2, seed=0)
+    pool.start(recall_policy().state_dict(), 1)
+    try:
+        first = pool.pids
+        wait_until(lambda: pool.restarts > 0, 60, "no actor broke", lambda: pool.next(0.1))
+        failed = set(first) - set(pool.pids)
+        assert failed and failed <= set(closed_by(tmp_path)), "a failed actor left its env open"
+        for actor_id in range(2):  # every actor has built its env before the pool stops
+            next_from(pool, actor_id, incarnation=pool._incarnations[actor_id])
+        last = pool.pids
+    finally:
+        pool.stop()
+    closes = closed_by(tmp_path)
+    assert sorted(closes) == sorted(set(first) | set(last)), "each actor closes its env once"
 
 
 def test_processes_learn_with_sb3_semantics(tmp_path):
@@ -378,6 +427,21 @@ def test_ray_actors_that_keep_failing_stop_learn_with_their_error(ray_cluster):
     with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=1.*FailingRecallEnv broke on purpose"):
         model.learn(5000)
     assert worker_threads() == []
+
+
+def test_ray_actors_close_their_envs_when_they_fail_or_stop(ray_cluster, tmp_path):
+    pool = RayActorPool(closing_spec(tmp_path, fail_at=12, once=str(tmp_path / "failed")), 2, 2, seed=0)
+    pool.start(recall_policy().state_dict(), 1)
+    try:
+        wait_until(lambda: pool.restarts > 0, 120, "no Ray actor broke", lambda: pool.next(0.1))
+        # a failed actor closes its env before it reports the failure
+        assert len(closed_by(tmp_path)) >= pool.restarts, "a failed Ray actor left its env open"
+        for actor_id in range(2):  # every actor has built its env before the pool stops
+            next_from(pool, actor_id, incarnation=pool._incarnations[actor_id])
+    finally:
+        pool.stop()
+    closes = closed_by(tmp_path)
+    assert len(set(closes)) == len(closes) == 2 + pool.restarts, "each Ray actor closes its env once"
 
 
 def test_a_vec_env_of_several_envs_becomes_that_many_actors(tmp_path):
