@@ -5,11 +5,12 @@
 the main process one :class:`~sb3_ald.actor.Trajectory` at a time and take parameters as whole
 state dicts with a version.
 
-Nothing here takes a lock another process could die holding: an actor killed at any moment
-(kill -9) can only break its own pipe. Each actor has its own pipe, its own credits (a semaphore:
-at most ``_MAX_IN_FLIGHT`` trajectories sent and not yet taken; waiting on it costs no CPU) and a
-step counter; parameters sit in shared memory behind a sequence counter, so readers never block
-the writer. A dead actor is reported and replaced, up to ``max_restarts`` replacements in all.
+Nothing an actor holds can block the main process when it dies at any moment (kill -9): each actor
+has its own pipe, its own credits (a semaphore: at most ``_MAX_IN_FLIGHT`` trajectories sent and not
+yet taken; waiting on it costs no CPU), its own lock on the shared parameters (which the writer stops
+waiting for once the actor is dead) and a step counter; a replacement gets new ones. A dead actor is
+reported and replaced, up to ``max_restarts`` replacements in all. An actor stops by itself when the
+main process is gone, and closes its env whenever it ends but for kill -9.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import signal
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from multiprocessing.connection import Connection, wait
 from traceback import format_exc
 from typing import Any
@@ -35,6 +37,7 @@ logger = logging.getLogger("sb3_ald")
 ACTOR_KINDS = ("vecenv", "processes", "ray")
 _MAX_IN_FLIGHT = 2
 _CREDIT_WAIT_S = 0.2
+_LOCK_WAIT_S = 0.2
 _STOP_GRACE_S = 5.0
 
 
@@ -101,36 +104,48 @@ class ActorPool(ABC):
 
 
 class SharedParameters:
-    """A state dict in shared memory with a sequence counter: one writer, lock-free readers.
+    """A state dict in shared memory: the main process writes it, each actor reads it under its own lock.
 
-    The counter is odd while the writer copies; a reader that sees it odd, or changed across its
-    own copy, copies again, so it never keeps a half-written state dict.
+    The writer copies holding every live reader's lock, and a reader loads holding its own: locks are
+    POSIX semaphores, which order memory on any CPU, so a reader never keeps a half-written state dict.
+    Outside the lock the version is only a hint, read once per trajectory: a stale one delays a swap by
+    a trajectory. The writer gives up the lock of a reader that died (perhaps holding it); the pool
+    gives a reader's replacement a new lock.
     """
 
     def __init__(self, params: dict[str, th.Tensor], version: int, ctx: Any) -> None:
         self.tensors = {k: v.detach().cpu().clone().share_memory_() for k, v in params.items()}
-        self._sequence = ctx.RawValue("q", 0)
         self._version = ctx.RawValue("q", version)
 
-    def write(self, params: dict[str, th.Tensor], version: int) -> None:
-        self._sequence.value += 1
-        for name, tensor in self.tensors.items():
-            tensor.copy_(params[name])
-        self._version.value = version
-        self._sequence.value += 1
+    def write(
+        self, params: dict[str, th.Tensor], version: int, readers: list[tuple[Any, Callable[[], bool]]]
+    ) -> None:
+        """Copy in a whole state dict; ``readers`` are each reader's lock and whether it is alive."""
+        held = [lock for lock, alive in readers if _acquire(lock, alive)]
+        try:
+            for name, tensor in self.tensors.items():
+                tensor.copy_(params[name])
+            self._version.value = version
+        finally:
+            for lock in held:
+                lock.release()
 
-    def read_into(self, actor: ActorLoop) -> None:
-        """Load the newest parameters into the actor if it has older ones."""
-        while self._version.value != actor.version:
-            before = self._sequence.value
-            if before % 2:
-                time.sleep(0)
-                continue
-            version = self._version.value
-            actor.load(self.tensors, version)
-            if self._sequence.value == before:
-                return
-            actor.version = -1
+    def read_into(self, actor: ActorLoop, lock: Any) -> None:
+        """Load the newest parameters into the actor if it has older ones; while a write holds the lock
+        for long, try again after the next trajectory (so a main process killed mid-write blocks nothing)."""
+        if self._version.value != actor.version and lock.acquire(timeout=_LOCK_WAIT_S):
+            try:
+                actor.load(self.tensors, self._version.value)
+            finally:
+                lock.release()
+
+
+def _acquire(lock: Any, alive: Callable[[], bool]) -> bool:
+    """Take a reader's lock, waiting as long as the reader lives; False once it is dead without it."""
+    while not lock.acquire(timeout=_LOCK_WAIT_S):
+        if not alive():
+            return False
+    return True
 
 
 class _Control:
@@ -166,6 +181,7 @@ def _actor_main(
     incarnation: int,
     seed: int,
     params: SharedParameters,
+    lock: Any,
     control: _Control,
     credits: Any,
     conn: Connection,
@@ -186,7 +202,7 @@ def _actor_main(
     try:
         actor = ActorLoop(spec, actor_id, seed, incarnation)
         while running():
-            params.read_into(actor)
+            params.read_into(actor, lock)
             trajectory = actor.rollout(count_step)
             while not credits.acquire(timeout=_CREDIT_WAIT_S):
                 if not running():
@@ -225,6 +241,7 @@ class ProcessActorPool(ActorPool):
         self._processes: list[Any] = [None] * self.n_actors
         self._conns: list[Connection | None] = [None] * self.n_actors
         self._credits: list[Any] = [None] * self.n_actors
+        self._locks: list[Any] = [None] * self.n_actors
         self._received = np.zeros(self.n_actors, np.int64)  # env steps taken from each slot
         self._ready: deque[Trajectory] = deque()
         for actor_id in range(self.n_actors):
@@ -238,6 +255,7 @@ class ProcessActorPool(ActorPool):
     def _launch(self, actor_id: int) -> None:
         reader, writer = self._ctx.Pipe(duplex=False)
         self._credits[actor_id] = self._ctx.Semaphore(_MAX_IN_FLIGHT)  # a fresh one: the dead held some
+        self._locks[actor_id] = self._ctx.Lock()  # a fresh one: the dead may have held it
         process = self._ctx.Process(
             target=_actor_main,
             args=(
@@ -246,6 +264,7 @@ class ProcessActorPool(ActorPool):
                 self._incarnations[actor_id],
                 self._actor_seed(actor_id),
                 self._params,
+                self._locks[actor_id],
                 self._control,
                 self._credits[actor_id],
                 writer,
@@ -278,7 +297,10 @@ class ProcessActorPool(ActorPool):
         return process.exitcode
 
     def publish(self, params: dict[str, th.Tensor], version: int) -> None:
-        self._params.write(params, version)
+        readers = [
+            (lock, p.is_alive) for lock, p in zip(self._locks, self._processes, strict=True) if p is not None
+        ]
+        self._params.write(params, version, readers)
 
     def next(self, timeout: float) -> Trajectory | None:
         if not self._ready:

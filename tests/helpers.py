@@ -1,5 +1,5 @@
 """Test helpers: a minimal memory task (registered, for actor processes), an env that breaks, an env
-with continuous actions, an interrupting callback."""
+with continuous actions, an interrupting callback; what actor-pool tests run in other processes."""
 
 import os
 import threading
@@ -155,3 +155,32 @@ def wait_until(condition, timeout: float, message: str, poll=lambda: time.sleep(
         if time.monotonic() > deadline:
             raise AssertionError(f"{message} (waited {timeout} s)")
         poll()
+
+
+class VersionCheck:
+    """Stands in for an ActorLoop reading SharedParameters: counts loads, and torn ones (a tensor
+    not wholly filled with the version read)."""
+
+    def __init__(self) -> None:
+        self.version, self.loads, self.torn = -1, 0, 0
+
+    def load(self, state_dict, version: int) -> None:
+        self.loads += 1
+        self.torn += any(bool((tensor != version).any()) for tensor in state_dict.values())
+        self.version = version
+
+
+def read_parameters(params, lock, stop, counts) -> None:
+    """A reader process: load whatever SharedParameters holds until `stop` is set; loads and torn
+    loads go to the shared array `counts`."""
+    reader = VersionCheck()
+    while not stop.is_set():
+        params.read_into(reader, lock)
+        counts[0], counts[1] = reader.loads, reader.torn
+
+
+def hold_lock(lock, held) -> None:
+    """A reader process that takes its lock and keeps it until it is killed."""
+    lock.acquire()
+    held.set()
+    time.sleep(600)

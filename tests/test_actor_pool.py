@@ -4,6 +4,7 @@ import dataclasses
 import logging
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -17,7 +18,10 @@ from helpers import (
     RECALL_ID,
     Interrupt,
     StopAtSuccess,
+    VersionCheck,
     children,
+    hold_lock,
+    read_parameters,
     wait_until,
     worker_threads,
 )
@@ -183,14 +187,61 @@ def test_states_round_trip_through_numpy():
 def test_shared_parameters_reach_an_actor_whole_and_versioned():
     actor = ActorLoop(spec(), actor_id=0, seed=0)
     other = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
-    shared = SharedParameters(actor.policy.state_dict(), version=1, ctx=_context())
-    shared.read_into(actor)
+    ctx = _context()
+    shared, lock = SharedParameters(actor.policy.state_dict(), version=1, ctx=ctx), ctx.Lock()
+    shared.read_into(actor, lock)
     assert actor.version == 1
-    shared.write(other.state_dict(), version=2)
-    shared.read_into(actor)
+    shared.write(other.state_dict(), version=2, readers=[(lock, lambda: True)])
+    shared.read_into(actor, lock)
     assert actor.version == 2
     for name, value in other.state_dict().items():
         th.testing.assert_close(actor.policy.state_dict()[name], value)
+
+
+def test_concurrent_publishes_never_reach_a_reader_half_written():
+    ctx = _context()
+    tensors = {f"w{i}": th.zeros(100_000) for i in range(4)}  # big enough that a copy takes a while
+    shared = SharedParameters(tensors, version=0, ctx=ctx)
+    lock, stop, counts = ctx.Lock(), ctx.Event(), ctx.RawArray("q", 2)
+    reader = ctx.Process(target=read_parameters, args=(shared, lock, stop, counts), daemon=True)
+    reader.start()
+    version = 0
+
+    def publish() -> None:
+        nonlocal version
+        version += 1
+        shared.write(
+            {k: th.full_like(v, version) for k, v in tensors.items()}, version, [(lock, reader.is_alive)]
+        )
+
+    try:
+        wait_until(
+            lambda: counts[0] >= 50 or not reader.is_alive(), 120, "the reader loaded too little", publish
+        )
+    finally:
+        stop.set()
+        reader.join(30)
+    assert reader.exitcode == 0, "the reader failed"
+    assert counts[0] >= 50 and counts[1] == 0, f"{counts[1]} of {counts[0]} loads were torn"
+
+
+def test_a_reader_killed_holding_its_lock_does_not_block_the_writer():
+    ctx = _context()
+    shared = SharedParameters({"w": th.zeros(3)}, version=1, ctx=ctx)
+    lock, held = ctx.Lock(), ctx.Event()
+    reader = ctx.Process(target=hold_lock, args=(lock, held), daemon=True)
+    reader.start()
+    assert held.wait(60), "the reader never took its lock"
+    two = {"w": th.full((3,), 2.0)}
+    writer = threading.Thread(target=shared.write, args=(two, 2, [(lock, reader.is_alive)]))
+    writer.start()
+    os.kill(reader.pid, signal.SIGKILL)
+    writer.join(60)
+    assert not writer.is_alive(), "the writer still waits for the lock of a dead reader"
+    reader.join()
+    check = VersionCheck()
+    shared.read_into(check, ctx.Lock())  # the replacement's reader, with a lock of its own
+    assert (check.version, check.torn) == (2, 0)
 
 
 # ---------------------------------------------------------------------- the process pool
