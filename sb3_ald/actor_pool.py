@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import os
 import signal
 import time
 from abc import ABC, abstractmethod
@@ -185,7 +184,6 @@ def _actor_main(
     control: _Control,
     credits: Any,
     conn: Connection,
-    main_pid: int,
 ) -> None:
     """An actor process: step, and send when it has a credit (the main process returns them)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
@@ -196,8 +194,13 @@ def _actor_main(
     def count_step() -> None:
         stepped[actor_id] += 1
 
+    # The process that started it, also under forkserver (not the server it forks from); its sentinel is
+    # a pipe whose other end only that process holds: unlike its pid, not fooled by a zombie or reuse.
+    main = mp.parent_process()
+    assert main is not None
+
     def running() -> bool:
-        return not control.stop.value and _alive(main_pid)  # a killed main process leaves no orphans
+        return not control.stop.value and main.is_alive()  # a killed main process leaves no orphans
 
     try:
         actor = ActorLoop(spec, actor_id, seed, incarnation)
@@ -221,14 +224,6 @@ def _actor_main(
         conn.close()
         if actor is not None:
             actor.close()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 class ProcessActorPool(ActorPool):
@@ -268,7 +263,6 @@ class ProcessActorPool(ActorPool):
                 self._control,
                 self._credits[actor_id],
                 writer,
-                os.getpid(),
             ),
             name=f"sb3-ald-actor-{actor_id}",
             daemon=True,

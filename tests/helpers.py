@@ -157,6 +157,34 @@ def wait_until(condition, timeout: float, message: str, poll=lambda: time.sleep(
         poll()
 
 
+def alive(pid: int) -> bool:
+    """Whether a process runs (a zombie has ended); Linux's /proc, which tests of processes need."""
+    try:
+        with open(f"/proc/{pid}/stat") as file:
+            return file.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def run_a_pool_until_killed(n_actors: int) -> None:
+    """A main process for a kill -9 test: start a pool, print its actors' ids once each has sent a
+    trajectory, then wait to be killed."""
+    from sb3_ald.actor import ActorSpec
+    from sb3_ald.actor_pool import ProcessActorPool
+    from sb3_ald.policies import LstmPolicy
+
+    env = gym.make(RECALL_ID)
+    spec = ActorSpec(gym.spec(RECALL_ID), LstmPolicy, {}, env.observation_space, env.action_space, 8)
+    pool = ProcessActorPool(spec, n_actors, max_restarts=0, seed=0)
+    pool.start(LstmPolicy(env.observation_space, env.action_space, lambda _: 0).state_dict(), version=1)
+    sent: set[int] = set()
+    while len(sent) < n_actors:
+        if (trajectory := pool.next(0.1)) is not None:
+            sent.add(trajectory.actor_id)
+    print(*pool.pids, flush=True)
+    time.sleep(600)
+
+
 class VersionCheck:
     """Stands in for an ActorLoop reading SharedParameters: counts loads, and torn ones (a tensor
     not wholly filled with the version read)."""

@@ -3,7 +3,10 @@
 import dataclasses
 import logging
 import os
+import select
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -19,6 +22,7 @@ from helpers import (
     Interrupt,
     StopAtSuccess,
     VersionCheck,
+    alive,
     children,
     hold_lock,
     read_parameters,
@@ -39,6 +43,7 @@ from sb3_ald.ray_pool import RayActorPool
 from sb3_ald.vmpo import VMPO
 
 SMALL_GTRXL = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)
+TESTS = Path(__file__).resolve().parent
 
 
 def spec(policy_class=LstmPolicy, policy_kwargs=None, env_id="IMaze-9-v0", n_steps=20) -> ActorSpec:
@@ -285,6 +290,34 @@ def test_actor_processes_close_their_envs_when_they_fail_or_stop(tmp_path):
         pool.stop()
     closes = closed_by(tmp_path)
     assert sorted(closes) == sorted(set(first) | set(last)), "each actor closes its env once"
+
+
+def test_actors_stop_by_themselves_when_their_main_process_is_killed():
+    main = subprocess.Popen(
+        [sys.executable, "-c", "from helpers import run_a_pool_until_killed; run_a_pool_until_killed(2)"],
+        cwd=TESTS,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    pids: list[int] = []
+    try:
+        wait_until(
+            lambda: bool(select.select([main.stdout], [], [], 0.1)[0]),
+            120,
+            "the main never reported its actors",
+        )
+        pids = [int(pid) for pid in main.stdout.readline().split()]
+        assert len(pids) == 2, "the main process failed before its actors ran"
+        main.kill()  # SIGKILL; left unreaped a while, as a zombie whose pid still exists
+        wait_until(
+            lambda: not any(alive(pid) for pid in pids), 60, "actors outlived their killed main process"
+        )
+    finally:
+        main.kill()
+        main.wait()
+        for pid in pids:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_processes_learn_with_sb3_semantics(tmp_path):
