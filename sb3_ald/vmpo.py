@@ -312,7 +312,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         exact_match: bool = True,
         device: th.device | str = "auto",
     ) -> None:
-        with self._params_lock:
+        with self._consistent():
             super().set_parameters(load_path_or_dict, exact_match, device)
         self._publish_loaded()
         self._refresh_acting_policy()
