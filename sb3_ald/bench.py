@@ -176,8 +176,10 @@ def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: i
         model.learn(batch_size * 20 * 2)  # fills the replay with real trajectories and runner targets
         distiller = model._distiller
         before, began = distiller.work.total_items, time.perf_counter()
+        model._pacer.open()  # learn() closed it; target_dprl=None: the workers run free
         distiller.start()
         time.sleep(seconds)
+        model._pacer.close()
         distiller.stop()
         rates[f"N_D = {n_workers}"] = (distiller.work.total_items - before) / (time.perf_counter() - began)
         model.close()
@@ -223,8 +225,10 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
                 began = time.perf_counter()
                 pool.start(policy.state_dict(), version=1)
                 try:
+                    deadline = time.monotonic() + 120.0
                     while pool.next(1.0) is None:
-                        pass
+                        if time.monotonic() > deadline:
+                            raise TimeoutError(f"no trajectory from the {kind} pool within 120 s")
                     startup[kind].append(time.perf_counter() - began)
                     steps, began = 0, time.perf_counter()
                     while time.perf_counter() - began < seconds:
