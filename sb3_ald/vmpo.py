@@ -614,28 +614,23 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         """The target network over the rollout; where a time limit cut an episode, its value of the
         final observation (from its memory of that episode) replaces the acting copy's bootstrap.
 
-        The sequence is split after each step with a cut, which gives the same outputs as one call.
+        Those values come from one more call over the cut episodes' columns, each with its final
+        observation in place of the step after the cut: causal models give it the memory of the
+        episode up to the cut, and the call costs less than splitting the sequence at every cut.
         """
         target, steps = self.target_policy, rollout.n_steps
-        cuts = th.nonzero(rollout.truncations.any(dim=1)).flatten().tolist()
-        pieces, begin = [], 0
-        for end in [*(t + 1 for t in cuts), steps]:
-            if end == begin:
-                continue
-            out = target.forward_sequence(
-                rollout.observations[begin:end], rollout.episode_starts[begin:end], state
-            )
-            pieces.append(out)
-            state = out.state
-            if end - 1 in cuts:
-                cut = th.nonzero(rollout.truncations[end - 1]).flatten()
-                rollout.truncation_values[end - 1, cut] = target.state_values(
-                    rollout.final_observations[end - 1, cut], index_state(state, cut)
-                )
-            begin = end
-        if len(pieces) == 1:
-            return pieces[0]
-        return SequenceOutput(th.cat([p.logits for p in pieces]), th.cat([p.values for p in pieces]), state)
+        out = target.forward_sequence(rollout.observations[:steps], rollout.episode_starts[:steps], state)
+        cut = th.nonzero(rollout.truncations)
+        if len(cut):
+            t, b, k = cut[:, 0], cut[:, 1], th.arange(len(cut))
+            length = int(t.max()) + 2
+            observations = rollout.observations[:length, b].clone()
+            episode_starts = rollout.episode_starts[:length, b].clone()
+            observations[t + 1, k] = rollout.final_observations[t, b]
+            episode_starts[t + 1, k] = 0.0
+            values = target.forward_sequence(observations, episode_starts, index_state(state, b)).values
+            rollout.truncation_values[t, b] = target.value_net.unnormalise(values[t + 1, k])
+        return out
 
     def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
         """Keep the target network's logits: V-trace's pi_target and V-MPO's trust region (ALD keeps its
