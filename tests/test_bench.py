@@ -79,3 +79,15 @@ def test_pool_bench_runs_on_processes_alone_without_ray(tmp_path, monkeypatch):
     main(["pool", "--seconds", "0.5", "--rounds", "1", "--actors", "2", "--out", str(out)])
     pool = json.loads(out.read_text())["pool"]
     assert set(pool["median_sps"]) == {"processes (2 actors)"} and "ratios" not in pool
+
+
+def test_soak_kills_checkpoints_resumes_and_reports(tmp_path):
+    out = tmp_path / "soak.json"
+    main(["soak", "--minutes", "0.1", "--kill-every", "0.01", "--actors", "2", "--out", str(out)])
+    report = json.loads(out.read_text())["soak"]
+    assert report["env_steps"] > report["resumed_at_env_steps"] > 0  # it went on after the resume
+    assert report["actors_killed"] >= 2  # at least one in each half
+    assert report["actors_replaced"] <= report["actors_killed"]
+    assert report["env_steps_lost"] <= report["actors_killed"] * report["n_steps"]
+    assert report["checkpoints_reloaded"] == report["checkpoints_written"] >= 1
+    assert report["non_finite_skipped"] == 0
