@@ -244,8 +244,8 @@ class ProcessActorPool(ActorPool):
 
     @property
     def pids(self) -> list[int]:
-        """The actor processes' ids (tests kill one)."""
-        return [p.pid for p in self._processes if p is not None]
+        """The ids of the actor processes alive now (tests and the soak kill one)."""
+        return [p.pid for p in self._processes if p is not None and p.is_alive()]
 
     def _launch(self, actor_id: int) -> None:
         reader, writer = self._ctx.Pipe(duplex=False)

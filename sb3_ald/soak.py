@@ -62,9 +62,12 @@ class _Faults(BaseCallback):
         pool = self.model._actor_pool
         if pool is not None:
             self.restarts, self.lost_steps = pool.restarts, pool.lost_steps
-            if now >= self._next_kill and pool.pids:
-                os.kill(self._rng.choice(pool.pids), signal.SIGKILL)
-                self.killed += 1
+            if now >= self._next_kill and (pids := pool.pids):
+                try:
+                    os.kill(self._rng.choice(pids), signal.SIGKILL)
+                    self.killed += 1
+                except ProcessLookupError:  # it ended between the look and the kill
+                    pass
                 self._next_kill = now + self.kill_every_s
         if self.num_timesteps >= self._next_checkpoint:
             self._next_checkpoint += self.checkpoint_every
