@@ -6,10 +6,13 @@ KL(pi_A || pi_L) and ``value_distillation_loss`` the value distillation term).
 """
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch as th
 import torch.nn.functional as F
+
+from sb3_ald.distributions import ActionDistribution, Categorical
 
 # Keeps eta strictly positive, so A / eta stays finite even when softplus underflows.
 ETA_EPSILON = 1e-8
@@ -26,7 +29,9 @@ class VMPOLoss(NamedTuple):
     """V-MPO loss terms; ``total`` is the one to backpropagate, the rest are for logging.
 
     ``selected`` and ``weights`` have the flattened batch shape ``[N]``: the mask of samples in
-    the top-advantage group and their psi weights (zero outside the group).
+    the top-advantage group and their psi weights (zero outside the group). ``kl`` and ``alpha``
+    have shape ``[K]``, one per trust-region part, when ``alpha_param`` was ``[K]``, and are 0-d
+    for a scalar ``alpha_param``.
     """
 
     total: th.Tensor
@@ -64,12 +69,10 @@ def inverse_softplus(x: float) -> float:
 def categorical_kl(p_logits: th.Tensor, q_logits: th.Tensor) -> th.Tensor:
     """Per-sample KL(p || q) between categoricals given by logits over the last dim.
 
-    Uses log_softmax, so large logits stay finite. ALD uses it for KL(pi_A || pi_L) and V-MPO
-    for KL(pi_target || pi); callers detach whichever side must not receive gradient.
+    Uses log_softmax, so large logits stay finite. ALD uses it for KL(pi_A || pi_L); callers
+    detach whichever side must not receive gradient. Same as ``Categorical(A).kl``.
     """
-    p_log_probs = F.log_softmax(p_logits, dim=-1)
-    q_log_probs = F.log_softmax(q_logits, dim=-1)
-    return (p_log_probs.exp() * (p_log_probs - q_log_probs)).sum(dim=-1)
+    return Categorical(p_logits.shape[-1]).kl(p_logits, q_logits)
 
 
 def _masked_mean(x: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
@@ -174,6 +177,7 @@ def vtrace(
 
 
 def vmpo_loss(
+    dist: ActionDistribution,
     logits: th.Tensor,
     target_logits: th.Tensor,
     actions: th.Tensor,
@@ -181,41 +185,64 @@ def vmpo_loss(
     eta_param: th.Tensor,
     alpha_param: th.Tensor,
     eps_eta: float = 0.1,
-    eps_alpha: float = 0.004,
+    eps_alpha: float | Sequence[float] = 0.004,
     top_fraction: float = 0.5,
     mask: th.Tensor | None = None,
 ) -> VMPOLoss:
-    """V-MPO loss (Song et al. 2019) for a categorical policy.
+    """V-MPO loss (Song et al. 2019) for any ``ActionDistribution``.
 
-    ``logits``/``target_logits`` are ``[..., A]``; ``actions``, ``advantages`` and ``mask`` have
-    the leading shape and are flattened to ``[N]``. The top ``floor(top_fraction * n)`` (at least
-    one) valid samples by advantage get weights ``psi = softmax(A / eta)`` (eta detached) for the
-    weighted maximum-likelihood policy loss. The temperature loss
+    ``logits``/``target_logits`` are the flat parameters ``[..., P]``; ``actions`` are
+    ``[..., *dist.action_shape]``; ``advantages`` and ``mask`` have the leading shape, and all are
+    flattened to ``[N]`` samples. The top ``floor(top_fraction * n)`` (at least one) valid samples
+    by advantage get weights ``psi = softmax(A / eta)`` (eta detached) for the weighted
+    maximum-likelihood policy loss. The temperature loss
     ``eta * eps_eta + eta * log(mean(exp(A / eta)))`` trains eta only and is evaluated around
-    max(A) so tiny eta and huge advantages stay finite. The KL(pi_target || pi) trust region uses
-    the Lagrangian ``alpha.detach() * KL + alpha * (eps_alpha - KL.detach())``.
-    ``eta = softplus(eta_param) + ETA_EPSILON`` and ``alpha = softplus(alpha_param)`` (scalar
-    parameters give scalar losses); use ``inverse_softplus`` to pick initial parameters.
+    max(A) so tiny eta and huge advantages stay finite. The trust region has one part per
+    ``dist.trust_region_names`` (K of them: KL(pi_target || pi) for discrete policies, the decoupled
+    mean and covariance KLs for a Gaussian), each with the Lagrangian
+    ``alpha_k.detach() * KL_k + alpha_k * (eps_k - KL_k.detach())``, summed over k.
+    ``eta = softplus(eta_param) + ETA_EPSILON`` and ``alpha = softplus(alpha_param)``;
+    ``alpha_param`` is ``[K]``, or a scalar when K = 1, and ``eps_alpha`` is one float for every
+    part or K floats. Use ``inverse_softplus`` to pick initial parameters.
     """
+    n_parts = len(dist.trust_region_names)
+    eps_alphas = list(eps_alpha) if isinstance(eps_alpha, Sequence) else [float(eps_alpha)] * n_parts
     if eps_eta <= 0:
         raise ValueError(f"eps_eta must be > 0, got eps_eta={eps_eta}")
-    if eps_alpha <= 0:
-        raise ValueError(f"eps_alpha must be > 0, got eps_alpha={eps_alpha}")
+    if len(eps_alphas) != n_parts or any(eps <= 0 for eps in eps_alphas):
+        raise ValueError(
+            f"eps_alpha must be > 0, one float or {n_parts} for the trust-region parts "
+            f"{dist.trust_region_names}, got eps_alpha={eps_alpha}"
+        )
+    if alpha_param.shape != (n_parts,) and not (n_parts == 1 and alpha_param.dim() == 0):
+        raise ValueError(
+            f"alpha_param must have shape [{n_parts}] for the trust-region parts {dist.trust_region_names}"
+            f"{' (or be a scalar)' if n_parts == 1 else ''}, got {tuple(alpha_param.shape)}"
+        )
     if not 0.0 < top_fraction <= 1.0:
         raise ValueError(f"top_fraction must be in (0, 1], got top_fraction={top_fraction}")
+    if logits.shape[-1:] != (dist.n_params,):
+        raise ValueError(
+            f"logits must have shape [..., {dist.n_params}] for {dist}, got {tuple(logits.shape)}"
+        )
     if target_logits.shape != logits.shape:
         raise ValueError(f"target_logits shape {tuple(target_logits.shape)} != logits shape")
     batch_shape = logits.shape[:-1]
-    for name, tensor in (("actions", actions), ("advantages", advantages)):
-        if tensor.shape != batch_shape:
-            raise ValueError(f"{name} shape {tuple(tensor.shape)} != logits batch shape {tuple(batch_shape)}")
+    if actions.shape != batch_shape + dist.action_shape:
+        raise ValueError(
+            f"actions shape {tuple(actions.shape)} != logits batch shape + action shape "
+            f"{tuple(batch_shape + dist.action_shape)}"
+        )
+    if advantages.shape != batch_shape:
+        raise ValueError(
+            f"advantages shape {tuple(advantages.shape)} != logits batch shape {tuple(batch_shape)}"
+        )
     if mask is not None and mask.shape != batch_shape:
         raise ValueError(f"mask shape {tuple(mask.shape)} != logits batch shape {tuple(batch_shape)}")
 
-    n_actions = logits.shape[-1]
-    logits = logits.reshape(-1, n_actions)
-    target_logits = target_logits.reshape(-1, n_actions).detach()
-    actions = actions.reshape(-1).long()
+    logits = logits.reshape(-1, dist.n_params)
+    target_logits = target_logits.reshape(-1, dist.n_params).detach()
+    actions = actions.reshape(-1, *dist.action_shape)
     advantages = advantages.reshape(-1).detach()
     valid = th.ones_like(advantages, dtype=th.bool) if mask is None else mask.reshape(-1).bool()
     n_valid = int(valid.sum())
@@ -232,9 +259,9 @@ def vmpo_loss(
     top_idx = th.topk(ranked, n_top, sorted=False).indices
     top_adv = advantages[top_idx]
 
-    log_probs = F.log_softmax(logits, dim=-1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    log_probs = dist.log_prob(logits[top_idx], actions[top_idx])
     psi = th.softmax(top_adv / eta.detach(), dim=0)
-    policy_loss = -(psi * log_probs[top_idx]).sum()
+    policy_loss = -(psi * log_probs).sum()
 
     # eta * log(mean(exp(A / eta))) == max(A) + eta * (logsumexp((A - max(A)) / eta) - log(n)):
     # the centred form keeps both the value and its gradient into eta well conditioned.
@@ -243,8 +270,11 @@ def vmpo_loss(
         eta * eps_eta + max_adv + eta * (th.logsumexp((top_adv - max_adv) / eta, dim=0) - math.log(n_top))
     )
 
-    kl = _masked_mean(categorical_kl(target_logits, logits), valid)
-    alpha_loss = alpha.detach() * kl + alpha * (eps_alpha - kl.detach())
+    kl = dist.trust_region_kls(target_logits[valid], logits[valid]).mean(dim=0)  # [K]
+    eps = kl.new_tensor(eps_alphas)
+    if alpha_param.dim() == 0:
+        kl, eps = kl[0], eps[0]
+    alpha_loss = (alpha.detach() * kl + alpha * (eps - kl.detach())).sum()
 
     selected = th.zeros_like(valid)
     selected[top_idx] = True

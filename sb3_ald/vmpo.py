@@ -40,6 +40,7 @@ from torch import nn
 from sb3_ald.actor import Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.distributions import Categorical
 from sb3_ald.learner import Learner
 from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
@@ -673,6 +674,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             truncation_values=batch.truncation_values,
         )
         vmpo = vmpo_loss(
+            Categorical(out.logits.shape[-1]),  # VMPO is Discrete-only for now
             out.logits[:steps],
             target_logits,
             batch.actions,

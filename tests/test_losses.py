@@ -4,6 +4,7 @@ import pytest
 import torch as th
 import torch.nn.functional as F
 
+from sb3_ald.distributions import Categorical
 from sb3_ald.losses import (
     categorical_kl,
     inverse_softplus,
@@ -225,7 +226,9 @@ def vmpo_example(eta: float = 1.0, alpha: float = 2.0, **kwargs):
     advantages = th.tensor([1.0, 3.0, 0.0, 2.0])
     eta_param = th.tensor(inverse_softplus(eta), requires_grad=True)
     alpha_param = th.tensor(inverse_softplus(alpha), requires_grad=True)
-    out = vmpo_loss(logits, target_logits, actions, advantages, eta_param, alpha_param, **kwargs)
+    out = vmpo_loss(
+        Categorical(2), logits, target_logits, actions, advantages, eta_param, alpha_param, **kwargs
+    )
     return out, logits, target_logits, eta_param, alpha_param
 
 
@@ -291,7 +294,9 @@ def test_vmpo_stable_with_tiny_eta_and_huge_advantages():
     eta_param = th.tensor(-20.0, requires_grad=True)  # eta = softplus(-20) + 1e-8 ~ 1.2e-8
     alpha_param = th.tensor(0.0, requires_grad=True)
     advantages = th.tensor([1e6, -1e6, 5e5, 0.0])
-    out = vmpo_loss(logits, logits.detach(), th.tensor([0, 1, 2, 0]), advantages, eta_param, alpha_param)
+    out = vmpo_loss(
+        Categorical(3), logits, logits.detach(), th.tensor([0, 1, 2, 0]), advantages, eta_param, alpha_param
+    )
     grads = th.autograd.grad(out.total, [logits, eta_param, alpha_param])
     assert th.isfinite(out.total) and all(th.isfinite(g).all() for g in grads)
     # psi puts all weight on the best sample; eta * log(mean exp(A / eta)) -> max(A) - eta log 2 ~ 1e6
@@ -303,7 +308,7 @@ def test_vmpo_ties_select_exactly_top_fraction():
     logits = th.zeros(4, 2, requires_grad=True)
     eta_param = th.tensor(inverse_softplus(0.5))
     actions, advantages = th.zeros(4, dtype=th.long), th.ones(4)
-    out = vmpo_loss(logits, logits.detach(), actions, advantages, eta_param, th.tensor(0.0))
+    out = vmpo_loss(Categorical(2), logits, logits.detach(), actions, advantages, eta_param, th.tensor(0.0))
     assert out.selected.sum().item() == 2
     assert th.allclose(out.weights.sum(), th.tensor(1.0))
     assert sorted(out.weights.tolist()) == pytest.approx([0.0, 0.0, 0.5, 0.5])
@@ -315,6 +320,7 @@ def test_vmpo_top_fraction_counts():
     def n_selected(n: int, top_fraction: float) -> int:
         logits = th.zeros(n, 2)
         out = vmpo_loss(
+            Categorical(2),
             logits,
             logits,
             th.zeros(n, dtype=th.long),
@@ -345,6 +351,7 @@ def test_vmpo_mask_excludes_samples():
     advantages = th.tensor([1.0, 3.0, 100.0, 0.0, 2.0, 50.0])
     mask = th.tensor([True, True, False, True, True, False])
     out = vmpo_loss(
+        Categorical(2),
         logits,
         target_logits,
         actions,
@@ -364,6 +371,7 @@ def test_vmpo_flattens_leading_dims():
     ref, *_ = vmpo_example()
     logits = th.tensor([[0.0, 0.0], [math.log(3.0), 0.0], [0.0, 0.0], [0.0, math.log(3.0)]]).reshape(2, 2, 2)
     out = vmpo_loss(
+        Categorical(2),
         logits,
         th.zeros(2, 2, 2),
         th.tensor([[0, 0], [1, 0]]),
@@ -378,16 +386,16 @@ def test_vmpo_flattens_leading_dims():
 def test_vmpo_bad_arguments():
     logits, acts, adv, p = th.zeros(4, 2), th.zeros(4, dtype=th.long), th.zeros(4), th.tensor(0.0)
     with pytest.raises(ValueError, match="eps_eta"):
-        vmpo_loss(logits, logits, acts, adv, p, p, eps_eta=0.0)
+        vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, eps_eta=0.0)
     with pytest.raises(ValueError, match="eps_alpha"):
-        vmpo_loss(logits, logits, acts, adv, p, p, eps_alpha=-1.0)
+        vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, eps_alpha=-1.0)
     for top_fraction in (0.0, 1.5):
         with pytest.raises(ValueError, match="top_fraction"):
-            vmpo_loss(logits, logits, acts, adv, p, p, top_fraction=top_fraction)
+            vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, top_fraction=top_fraction)
     with pytest.raises(ValueError, match="advantages"):
-        vmpo_loss(logits, logits, acts, th.zeros(3), p, p)
+        vmpo_loss(Categorical(2), logits, logits, acts, th.zeros(3), p, p)
     with pytest.raises(ValueError, match="mask"):
-        vmpo_loss(logits, logits, acts, adv, p, p, mask=th.zeros(4, dtype=th.bool))
+        vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, mask=th.zeros(4, dtype=th.bool))
 
 
 def test_inverse_softplus():
