@@ -4,7 +4,7 @@ import pytest
 import torch as th
 import torch.nn.functional as F
 
-from sb3_ald.distributions import Categorical
+from sb3_ald.distributions import Categorical, DiagGaussian
 from sb3_ald.losses import (
     categorical_kl,
     inverse_softplus,
@@ -396,6 +396,26 @@ def test_vmpo_bad_arguments():
         vmpo_loss(Categorical(2), logits, logits, acts, th.zeros(3), p, p)
     with pytest.raises(ValueError, match="mask"):
         vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, mask=th.zeros(4, dtype=th.bool))
+
+
+def test_vmpo_bad_distribution_arguments():
+    logits, acts, adv, p = th.zeros(4, 2), th.zeros(4, dtype=th.long), th.zeros(4), th.tensor(0.0)
+    with pytest.raises(ValueError, match="logits"):
+        vmpo_loss(Categorical(3), logits, logits, acts, adv, p, p)
+    with pytest.raises(ValueError, match="actions"):
+        vmpo_loss(Categorical(2), logits, logits, th.zeros(4, 1, dtype=th.long), adv, p, p)
+    with pytest.raises(ValueError, match="alpha_param"):
+        vmpo_loss(Categorical(2), logits, logits, acts, adv, p, th.zeros(2))
+    with pytest.raises(ValueError, match="eps_alpha"):
+        vmpo_loss(Categorical(2), logits, logits, acts, adv, p, p, eps_alpha=(0.1, 0.1))
+    # a Gaussian has two trust-region parts: alpha_param [2], eps_alpha one float or two
+    gaussian, box_acts = DiagGaussian(1), th.zeros(4, 1)
+    with pytest.raises(ValueError, match="alpha_param"):
+        vmpo_loss(gaussian, logits, logits, box_acts, adv, p, p)
+    with pytest.raises(ValueError, match="eps_alpha"):
+        vmpo_loss(gaussian, logits, logits, box_acts, adv, p, th.zeros(2), eps_alpha=(0.1, 0.0))
+    out = vmpo_loss(gaussian, logits, logits, box_acts, adv, p, th.zeros(2), eps_alpha=0.1)
+    assert out.kl.shape == (2,) and math.isclose(out.alpha_loss.item(), 2 * math.log(2) * 0.1, rel_tol=1e-6)
 
 
 def test_inverse_softplus():
