@@ -147,6 +147,11 @@ def worker_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name.startswith("sb3-ald-")]
 
 
+# How long a wait on another process may take before the test fails: generous, because a loaded CI
+# machine can take minutes to start a process that imports torch (a passing test never waits it out).
+DEADLINE_S = 300
+
+
 def wait_until(condition, timeout: float, message: str, poll=lambda: time.sleep(0.05)) -> None:
     """Call `poll` until `condition()` holds; fail with `message` after `timeout` seconds (a deadline
     generous enough for a busy machine, never a measurement)."""

@@ -17,6 +17,7 @@ import pytest
 import torch as th
 from helpers import (
     CLOSING_ID,
+    DEADLINE_S,
     FAILING_ID,
     RECALL_ID,
     Interrupt,
@@ -86,7 +87,9 @@ def next_from(pool, actor_id: int, version: int | None = None, incarnation: int 
 
     # actors may take seconds to start on a busy machine
     wait_until(
-        arrived, 60, f"no trajectory from actor {actor_id} (parameters {version}, start {incarnation})"
+        arrived,
+        DEADLINE_S,
+        f"no trajectory from actor {actor_id} (parameters {version}, start {incarnation})",
     )
     return found[0]
 
@@ -221,11 +224,14 @@ def test_concurrent_publishes_never_reach_a_reader_half_written():
 
     try:
         wait_until(
-            lambda: counts[0] >= 50 or not reader.is_alive(), 120, "the reader loaded too little", publish
+            lambda: counts[0] >= 50 or not reader.is_alive(),
+            DEADLINE_S,
+            "the reader loaded too little",
+            publish,
         )
     finally:
         stop.set()
-        reader.join(30)
+        reader.join(DEADLINE_S)
     assert reader.exitcode == 0, "the reader failed"
     assert counts[0] >= 50 and counts[1] == 0, f"{counts[1]} of {counts[0]} loads were torn"
 
@@ -236,12 +242,12 @@ def test_a_reader_killed_holding_its_lock_does_not_block_the_writer():
     lock, held = ctx.Lock(), ctx.Event()
     reader = ctx.Process(target=hold_lock, args=(lock, held), daemon=True)
     reader.start()
-    assert held.wait(60), "the reader never took its lock"
+    assert held.wait(DEADLINE_S), "the reader never took its lock"
     two = {"w": th.full((3,), 2.0)}
     writer = threading.Thread(target=shared.write, args=(two, 2, [(lock, reader.is_alive)]))
     writer.start()
     os.kill(reader.pid, signal.SIGKILL)
-    writer.join(60)
+    writer.join(DEADLINE_S)
     assert not writer.is_alive(), "the writer still waits for the lock of a dead reader"
     reader.join()
     check = VersionCheck()
@@ -260,7 +266,10 @@ def test_a_pool_replaces_a_killed_actor_and_counts_what_it_lost(caplog):
         os.kill(victim, signal.SIGKILL)
         with caplog.at_level(logging.WARNING, logger="sb3_ald"):
             wait_until(
-                lambda: pool.restarts > 0, 60, "the killed actor was not replaced", lambda: pool.next(0.1)
+                lambda: pool.restarts > 0,
+                DEADLINE_S,
+                "the killed actor was not replaced",
+                lambda: pool.next(0.1),
             )
         assert "actor 0 died" in caplog.text and "exit code -9" in caplog.text
         assert victim not in pool.pids and len(pool.pids) == 2
@@ -280,7 +289,7 @@ def test_actor_processes_close_their_envs_when_they_fail_or_stop(tmp_path):
     pool.start(recall_policy().state_dict(), 1)
     try:
         first = pool.pids
-        wait_until(lambda: pool.restarts > 0, 60, "no actor broke", lambda: pool.next(0.1))
+        wait_until(lambda: pool.restarts > 0, DEADLINE_S, "no actor broke", lambda: pool.next(0.1))
         failed = set(first) - set(pool.pids)
         assert failed and failed <= set(closed_by(tmp_path)), "a failed actor left its env open"
         for actor_id in range(2):  # every actor has built its env before the pool stops
@@ -303,14 +312,16 @@ def test_actors_stop_by_themselves_when_their_main_process_is_killed():
     try:
         wait_until(
             lambda: bool(select.select([main.stdout], [], [], 0.1)[0]),
-            120,
+            DEADLINE_S,
             "the main never reported its actors",
         )
         pids = [int(pid) for pid in main.stdout.readline().split()]
         assert len(pids) == 2, "the main process failed before its actors ran"
         main.kill()  # SIGKILL; left unreaped a while, as a zombie whose pid still exists
         wait_until(
-            lambda: not any(alive(pid) for pid in pids), 60, "actors outlived their killed main process"
+            lambda: not any(alive(pid) for pid in pids),
+            DEADLINE_S,
+            "actors outlived their killed main process",
         )
     finally:
         main.kill()
@@ -517,7 +528,7 @@ def test_ray_actors_close_their_envs_when_they_fail_or_stop(ray_cluster, tmp_pat
     pool = RayActorPool(closing_spec(tmp_path, fail_at=12, once=str(tmp_path / "failed")), 2, 2, seed=0)
     pool.start(recall_policy().state_dict(), 1)
     try:
-        wait_until(lambda: pool.restarts > 0, 120, "no Ray actor broke", lambda: pool.next(0.1))
+        wait_until(lambda: pool.restarts > 0, DEADLINE_S, "no Ray actor broke", lambda: pool.next(0.1))
         # a failed actor closes its env before it reports the failure
         assert len(closed_by(tmp_path)) >= pool.restarts, "a failed Ray actor left its env open"
         for actor_id in range(2):  # every actor has built its env before the pool stops

@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from helpers import worker_threads
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_ald  # noqa: F401
@@ -126,15 +127,19 @@ def test_saves_while_distill_workers_run_are_whole_distill_steps(workers):
     saver = SaveEvery(every=8)
     model.learn(1024, callback=saver)
     assert len(saver.saved) >= 20 and len(record) > 10
+    names = [name for name, _ in model.policy.named_parameters()]
     for buffer in saver.saved:
         buffer.seek(0)
-        loaded = ALD.load(buffer)
-        steps = {int(s["step"]) for s in loaded.policy.optimizer.state.values()}
+        # the file as written: loading would rescale the actor's value layer to the learner's statistics
+        _, saved_params, _ = load_from_zip_file(buffer)
+        steps = {int(s["step"]) for s in saved_params["policy.optimizer"]["state"].values()}
         assert len(steps) == 1, f"a save caught an update half-applied: per-parameter steps {steps}"
         (step,) = steps
         if workers == 1 and step:  # one writer: the saved actor is one recorded after that many steps
-            saved = params(loaded.policy)
+            saved = th.cat([saved_params["policy"][name].flatten() for name in names])
             assert any(th.equal(saved, actor) for actor in record[step])
+        buffer.seek(0)
+        ALD.load(buffer)  # and it loads
 
 
 # ---------------------------------------------------------------------- 4. publish versions
