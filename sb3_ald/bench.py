@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -211,6 +212,8 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
         from sb3_ald.ray_pool import RayActorPool
 
         if not ray.is_initialized():
+            # Ray nices its workers (15): on a busy machine they would starve, which is not the engine
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(include_dashboard=False, log_to_driver=False)  # this machine's CPUs
             started_ray = True
         kinds["ray"] = RayActorPool
@@ -225,10 +228,10 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
                 began = time.perf_counter()
                 pool.start(policy.state_dict(), version=1)
                 try:
-                    deadline = time.monotonic() + 120.0
+                    deadline = time.monotonic() + 300.0
                     while pool.next(1.0) is None:
                         if time.monotonic() > deadline:
-                            raise TimeoutError(f"no trajectory from the {kind} pool within 120 s")
+                            raise TimeoutError(f"no trajectory from the {kind} pool within 300 s")
                     startup[kind].append(time.perf_counter() - began)
                     steps, began = 0, time.perf_counter()
                     while time.perf_counter() - began < seconds:

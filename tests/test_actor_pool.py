@@ -478,6 +478,8 @@ def test_ray_missing_names_the_extra(monkeypatch):
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray")
+    # Ray nices its workers (15), which a loaded CI machine starves for minutes
+    os.environ.setdefault("RAY_worker_niceness", "0")
     # Ray's workers import the test envs' module too
     tests = str(Path(__file__).resolve().parent)
     ray.init(
