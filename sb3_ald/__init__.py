@@ -7,7 +7,14 @@ Importing the package registers the paper's environments with gymnasium
 import envs  # noqa: F401  (registers the environments)
 from sb3_ald.ald import ALD
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
-from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
+from sb3_ald.policies import (
+    AsymmetricPolicy,
+    CnnAsymmetricPolicy,
+    CnnGTrXLPolicy,
+    CnnLstmPolicy,
+    GTrXLPolicy,
+    LstmPolicy,
+)
 from sb3_ald.version import __version__
 from sb3_ald.vmpo import VMPO
 
@@ -15,6 +22,9 @@ __all__ = [
     "ALD",
     "VMPO",
     "AsymmetricPolicy",
+    "CnnAsymmetricPolicy",
+    "CnnGTrXLPolicy",
+    "CnnLstmPolicy",
     "GTrXL",
     "GTrXLMemory",
     "GTrXLPolicy",

@@ -135,7 +135,8 @@ class Categorical(ActionDistribution):
         return _cat_kl(p_params, q_params)
 
     def sample(self, params: th.Tensor, deterministic: bool = False) -> th.Tensor:
-        """The same draws as ``policies.sample_actions``, so a seed keeps its actions."""
+        """Gumbel-max (argmax of logits + Gumbel noise): a few tensor ops, cheaper per acting step than
+        building a ``torch.distributions.Categorical``."""
         self._check(params)
         return _gumbel_argmax(params, deterministic)
 

@@ -8,6 +8,11 @@ Every policy follows one recurrent contract, so the algorithms never look inside
 - ``act(obs [B, ...], episode_starts [B] or None, state)``: one acting step, logits only, on the lean
   path that batch-1 actors run (None: no episode starts); ``predict`` wraps it with SB3's signature.
 
+"Logits" are the flat parameters of the action distribution (``action_dist``, one object per action
+space: categorical, product of categoricals or Bernoullis, diagonal Gaussian), so nothing outside
+reads them but through that object. Observations are a tensor or, for a ``Dict`` space, a dict of
+tensors, preprocessed here as SB3 does (one-hot, image scaling) before the features extractor.
+
 The acting state (what ``act``/``predict`` carry) is the whole state except for the Asymmetric
 policy, whose GTrXL critic never acts: ``split_state``/``join_state`` separate the part a learner
 carries from the part an actor carries. Recurrent state is never part of ``state_dict()``, so a
@@ -23,11 +28,19 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+)
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from sb3_ald.distributions import ActionDistribution, DiagGaussian, make_distribution
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
+from sb3_ald.observations import check_observation_space, map_obs, obs_batch_size
 from sb3_ald.popart import PopArt
 
 LstmState = tuple[th.Tensor, th.Tensor]  # (h, c), each [1, B, hidden]
@@ -86,16 +99,29 @@ def assign_state(state: Any, index: th.Tensor, values: Any) -> None:
             stored[:, index] = new
 
 
-def sample_actions(logits: th.Tensor, deterministic: bool = False) -> th.Tensor:
-    """Greedy or sampled actions from logits [..., A].
+def numpy_state(state: Any) -> Any:
+    """A recurrent state (tensors in tuples / NamedTuples) as numpy arrays, to pickle cheaply."""
+    return map_state(state, lambda x: x.detach().cpu().numpy().copy())
 
-    Sampling uses the Gumbel-max trick (argmax of logits + Gumbel noise), a few tensor ops instead
-    of building a ``Categorical`` on every step; acting and rollouts share it, so a seed gives the
-    same actions on both paths.
-    """
-    if deterministic:
-        return logits.argmax(dim=-1)
-    return (logits - th.empty_like(logits).exponential_().log()).argmax(dim=-1)
+
+def torch_state(state: Any, device: th.device | str = "cpu") -> Any:
+    """A recurrent state of numpy arrays (or tensors) as tensors on `device`, copied."""
+    return map_state(state, lambda x: th.tensor(x, device=device))  # a copy: Ray hands read-only arrays
+
+
+def map_state(state: Any, fn: Any) -> Any:
+    """`fn` applied to every array of a recurrent state, keeping its tuple / NamedTuple structure."""
+    if state is None:
+        return None
+    if isinstance(state, tuple):
+        mapped = [map_state(x, fn) for x in state]
+        return type(state)(*mapped) if hasattr(state, "_fields") else tuple(mapped)
+    return fn(state)
+
+
+def _leading(obs: Any, n: int) -> tuple[int, ...]:
+    first = next(iter(obs.values())) if isinstance(obs, dict) else obs
+    return tuple(first.shape[:n])
 
 
 def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
@@ -106,10 +132,17 @@ def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
 class RecurrentSequencePolicy(BasePolicy):
     """Base of the three policies: features extractor, PopArt value head, SB3's ``predict``.
 
-    :param observation_space: observation space.
-    :param action_space: must be ``Discrete``.
+    :param observation_space: Box (vectors or images), Discrete, MultiDiscrete, MultiBinary, or a Dict
+        of those.
+    :param action_space: Discrete, MultiDiscrete, MultiBinary or a 1-D Box.
     :param lr_schedule: learning rate schedule (SB3's convention; the first value sets the optimizer).
     :param popart_decay: step size of the PopArt statistics of the value head.
+    :param features_extractor_class: SB3 features extractor; None picks ``CombinedExtractor`` for a
+        Dict space and ``FlattenExtractor`` otherwise (images too, as SB3's Mlp policies; pass
+        ``NatureCNN`` or use a ``Cnn*`` alias for a CNN).
+    :param log_std_init: initial log standard deviation of a Box action space's Gaussian.
+    :param state_dependent_std: a Box action space's log std comes from the head (per state) rather
+        than from one learned vector.
     """
 
     #: Whether ALD may use the policy as its learner (the model that is trained and never acts).
@@ -121,14 +154,19 @@ class RecurrentSequencePolicy(BasePolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule,
         popart_decay: float = 3e-4,
-        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_class: type[BaseFeaturesExtractor] | None = None,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        log_std_init: float = 0.0,
+        state_dependent_std: bool = False,
     ) -> None:
-        if not isinstance(action_space, spaces.Discrete):
-            raise ValueError(f"{type(self).__name__} supports Discrete action spaces, got {action_space}")
+        check_observation_space(observation_space, type(self).__name__)
+        self.action_dist: ActionDistribution = make_distribution(action_space)
+        if features_extractor_class is None:
+            dict_obs = isinstance(observation_space, spaces.Dict)
+            features_extractor_class = CombinedExtractor if dict_obs else FlattenExtractor
         super().__init__(
             observation_space,
             action_space,
@@ -139,12 +177,16 @@ class RecurrentSequencePolicy(BasePolicy):
             normalize_images=normalize_images,
         )
         self.popart_decay = popart_decay
+        self.log_std_init = log_std_init
+        self.state_dependent_std = state_dependent_std
         self.features_extractor = self.make_features_extractor()
-        self.features_dim = self.features_extractor.features_dim
-        self._flat_box = type(self.features_extractor) is FlattenExtractor and isinstance(
-            observation_space, spaces.Box
+        self.features_dim = int(self.features_extractor.features_dim)  # numpy ints upset nn.LSTM
+        # vectors skip SB3's preprocessing, which would only flatten them (images are scaled there)
+        self._flat_box = (
+            type(self.features_extractor) is FlattenExtractor
+            and isinstance(observation_space, spaces.Box)
+            and not (normalize_images and is_image_space(observation_space, check_channels=False))
         )
-        self.n_actions = int(action_space.n)
         self._build()
         # the PopArt value layer: its statistics map normalised values back to returns
         self.value_net: PopArt
@@ -162,14 +204,42 @@ class RecurrentSequencePolicy(BasePolicy):
             features_extractor_kwargs=self.features_extractor_kwargs,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
+            log_std_init=self.log_std_init,
+            state_dependent_std=self.state_dependent_std,
         )
         return data
 
-    def _features(self, obs: th.Tensor, leading: tuple[int, ...]) -> th.Tensor:
+    def _build_head(self, hidden_dim: int) -> None:
+        """The policy head: the distribution's flat parameters from the last hidden layer.
+
+        A Gaussian's log std is one learned vector unless ``state_dependent_std``.
+        """
+        dist, self.log_std = self.action_dist, None
+        if isinstance(dist, DiagGaussian) and not self.state_dependent_std:
+            self.action_net = nn.Linear(hidden_dim, dist.d)
+            self.log_std = nn.Parameter(th.full((dist.d,), float(self.log_std_init)))
+        else:
+            self.action_net = nn.Linear(hidden_dim, dist.n_params)
+            if isinstance(dist, DiagGaussian):
+                with th.no_grad():
+                    self.action_net.bias[dist.d :] = self.log_std_init
+
+    def _head(self, hidden: th.Tensor) -> th.Tensor:
+        # F.linear rather than the module call: the call's hooks machinery costs as much as the product
+        out = F.linear(hidden, self.action_net.weight, self.action_net.bias)
+        if self.log_std is None:
+            return out
+        return th.cat([out, self.log_std.expand_as(out)], dim=-1)
+
+    def _features(self, obs: Any, leading: tuple[int, ...]) -> th.Tensor:
         """Features of observations with any leading dims, e.g. [T, B, ...] -> [T, B, F]."""
         if self._flat_box:  # what FlattenExtractor does to a Box, without its per-call overhead
             return obs.reshape(*leading, -1).float()
-        flat = obs.reshape(-1, *self.observation_space.shape)
+        space = self.observation_space
+        if isinstance(obs, dict):
+            flat = {key: value.reshape(-1, *space[key].shape) for key, value in obs.items()}
+        else:
+            flat = obs.reshape(-1, *space.shape)
         return self.extract_features(flat, self.features_extractor).view(*leading, -1)
 
     # The recurrent contract, implemented by each policy.
@@ -192,44 +262,62 @@ class RecurrentSequencePolicy(BasePolicy):
     def initial_acting_state(self, n_seq: int) -> Any:
         return self.split_state(self.initial_state(n_seq))[0]
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    def _predict(self, observation: Any, deterministic: bool = False) -> th.Tensor:
         """Actions for observations [B, ...] from a fresh state (SB3's stateless entry point)."""
-        n = observation.shape[0]
-        logits, _ = self.act(observation, th.ones(n, device=observation.device), self.initial_acting_state(n))
-        return sample_actions(logits, deterministic)
+        n = obs_batch_size(observation)
+        device = self.action_net.weight.device
+        logits, _ = self.act(observation, th.ones(n, device=device), self.initial_acting_state(n))
+        return self.action_dist.sample(logits, deterministic)
 
     def predict(
         self,
-        observation: np.ndarray,
+        observation: np.ndarray | dict[str, np.ndarray],
         state: Any = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
         """SB3's recurrent ``predict``: actions and the next acting state, for one or a batch of observations.
 
-        ``state=None`` starts every sequence afresh; ``episode_start[i]`` resets sequence ``i`` first.
-        The modules hold no dropout or batch norm, so the training mode is not toggled (it would walk
-        every module on every step of a batch-1 actor).
+        As RecurrentPPO: a single observation gives a single action (a 0-d array for Discrete), the
+        state comes back as numpy arrays (tensors are accepted too), ``state=None`` starts every
+        sequence afresh and ``episode_start[i]`` resets sequence ``i`` first; channel-last images
+        and Dict observations go through SB3's ``obs_to_tensor``; Box actions are clipped to the
+        bounds. A flat vector observation takes a lean path (what batch-1 actors pay per step). The
+        modules hold no dropout or batch norm, so the training mode is not toggled.
         """
-        obs = np.asarray(observation)
-        single = obs.shape == self.observation_space.shape
-        if single:
-            obs = obs[None]
-        elif obs.shape[1:] != self.observation_space.shape:
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             raise ValueError(
-                f"observation must have shape {self.observation_space.shape} or (n_envs, "
-                f"*{self.observation_space.shape}), got {obs.shape}"
+                "predict() got a tuple (obs, info), which is what a gymnasium env's reset() returns: pass "
+                "the observation alone (obs, _ = env.reset()); a VecEnv's reset() returns it alone. This is "
+                "the Gym API mixed with SB3's VecEnv API."
             )
-        n, device = obs.shape[0], self.action_net.weight.device  # BaseModel.device walks the parameters
+        device = self.action_net.weight.device  # BaseModel.device walks the parameters
+        shape = self.observation_space.shape
+        if (
+            self._flat_box
+            and isinstance(observation, np.ndarray)
+            and observation.shape[-len(shape) :] == shape
+        ):
+            vectorized = observation.shape != shape
+            obs = th.as_tensor(observation).to(device).reshape(-1, *shape)
+        else:
+            obs, vectorized = self.obs_to_tensor(observation)
+        n = obs_batch_size(obs)
         with th.no_grad():
             if state is None:
                 state = self.initial_acting_state(n)
+            else:  # numpy as returned (no copy), or tensors
+                state = map_state(state, lambda x: th.as_tensor(x, device=device))
             starts = None
             if episode_start is not None and np.any(episode_start):
                 starts = th.as_tensor(np.asarray(episode_start, dtype=np.float32).reshape(n)).to(device)
-            logits, state = self.act(th.as_tensor(obs).to(device), starts, state)
-            actions = sample_actions(logits, deterministic).cpu().numpy()
-        return (actions[0] if single else actions), state
+            logits, state = self.act(obs, starts, state)
+            actions = self.action_dist.sample(logits, deterministic).cpu().numpy()
+        if isinstance(self.action_space, spaces.Box):
+            actions = np.clip(actions, self.action_space.low, self.action_space.high)
+        if not vectorized:
+            actions = actions.squeeze(axis=0)  # a 0-d array for Discrete, as SB3 returns
+        return actions, map_state(state, lambda x: x.cpu().numpy())
 
     def terminal_values(self, obs: th.Tensor, acting_state: Any) -> th.Tensor:
         """Unnormalised values [K] of observations that continue the episodes in `acting_state`.
@@ -237,15 +325,17 @@ class RecurrentSequencePolicy(BasePolicy):
         Used to bootstrap at a time limit. A learner-only state (the Asymmetric critic's memory) is
         not known to the actor, so it starts empty here.
         """
-        n = obs.shape[0]
+        n = obs_batch_size(obs)
         return self.state_values(
             obs, self.join_state(acting_state, self.split_state(self.initial_state(n))[1])
         )
 
     def state_values(self, obs: th.Tensor, state: Any) -> th.Tensor:
         """Unnormalised values [K] of observations [K, ...] continuing the sequences of the full `state`."""
-        n = obs.shape[0]
-        values = self.forward_sequence(obs[None], th.zeros(1, n, device=obs.device), state).values[0]
+        n = obs_batch_size(obs)
+        device = self.action_net.weight.device
+        values = self.forward_sequence(map_obs(lambda x: x[None], obs), th.zeros(1, n, device=device), state)
+        values = values.values[0]
         return self.value_net.unnormalise(values)
 
     def predict_values(self, obs: th.Tensor, episode_starts: th.Tensor, state: Any) -> th.Tensor:
@@ -281,7 +371,7 @@ class LstmPolicy(RecurrentSequencePolicy):
 
     def _build_actor(self) -> None:
         self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
-        self.action_net = nn.Linear(self.lstm_hidden_size, self.n_actions)
+        self._build_head(self.lstm_hidden_size)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "lstm_hidden_size": self.lstm_hidden_size}
@@ -326,17 +416,18 @@ class LstmPolicy(RecurrentSequencePolicy):
         return th.stack(steps), state
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
-        hidden, state = self.lstm_sequence(self._features(obs, obs.shape[:2]), episode_starts.float(), state)
-        return SequenceOutput(self.action_net(hidden), self.value_net(hidden), state)
+        hidden, state = self.lstm_sequence(
+            self._features(obs, _leading(obs, 2)), episode_starts.float(), state
+        )
+        return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
 
     def act(
         self, obs: th.Tensor, episode_starts: th.Tensor | None, state: LstmState
     ) -> tuple[th.Tensor, LstmState]:
         if episode_starts is not None:
             state = _mask_lstm_state(state, episode_starts)
-        state = self._lstm_step(self._features(obs, obs.shape[:1]), state)
-        # F.linear rather than the module call: the call's hooks machinery costs as much as the product
-        return F.linear(state[0][0], self.action_net.weight, self.action_net.bias), state
+        state = self._lstm_step(self._features(obs, _leading(obs, 1)), state)
+        return self._head(state[0][0]), state
 
 
 class GTrXLPolicy(RecurrentSequencePolicy):
@@ -382,7 +473,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
 
     def _build(self) -> None:
         self.gtrxl = GTrXL(self.features_dim, **self.gtrxl_kwargs)
-        self.action_net = nn.Linear(self.gtrxl.d_model, self.n_actions)
+        self._build_head(self.gtrxl.d_model)
         self.value_net = PopArt(self.gtrxl.d_model, decay=self.popart_decay)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -394,16 +485,17 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     def forward_sequence(
         self, obs: th.Tensor, episode_starts: th.Tensor, state: GTrXLMemory
     ) -> SequenceOutput:
-        hidden, state = self.gtrxl(self._features(obs, obs.shape[:2]), state, episode_starts)
-        return SequenceOutput(self.action_net(hidden), self.value_net(hidden), state)
+        hidden, state = self.gtrxl(self._features(obs, _leading(obs, 2)), state, episode_starts)
+        return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
 
     def act(
         self, obs: th.Tensor, episode_starts: th.Tensor | None, state: GTrXLMemory
     ) -> tuple[th.Tensor, GTrXLMemory]:
+        n = obs_batch_size(obs)
         if episode_starts is None:
-            episode_starts = th.zeros(obs.shape[0], device=obs.device)
-        hidden, state = self.gtrxl(self._features(obs, (1, obs.shape[0])), state, episode_starts[None])
-        return self.action_net(hidden[0]), state
+            episode_starts = th.zeros(n, device=self.action_net.weight.device)
+        hidden, state = self.gtrxl(self._features(obs, (1, n)), state, episode_starts[None])
+        return self._head(hidden[0]), state
 
 
 class AsymmetricPolicy(LstmPolicy):
@@ -451,15 +543,53 @@ class AsymmetricPolicy(LstmPolicy):
     def forward_sequence(
         self, obs: th.Tensor, episode_starts: th.Tensor, state: AsymmetricState
     ) -> SequenceOutput:
-        features = self._features(obs, obs.shape[:2])
+        features = self._features(obs, _leading(obs, 2))
         hidden, lstm_state = self.lstm_sequence(features, episode_starts.float(), state.lstm)
         critic_hidden, critic_state = self.critic(features, state.critic, episode_starts)
         values = self.value_net(critic_hidden)
-        return SequenceOutput(self.action_net(hidden), values, AsymmetricState(lstm_state, critic_state))
+        return SequenceOutput(self._head(hidden), values, AsymmetricState(lstm_state, critic_state))
 
 
+class CnnLstmPolicy(LstmPolicy):
+    """:class:`LstmPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
+    ):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class CnnGTrXLPolicy(GTrXLPolicy):
+    """:class:`GTrXLPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
+    ):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class CnnAsymmetricPolicy(AsymmetricPolicy):
+    """:class:`AsymmetricPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
+    ):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+# The names SB3 users type: the Mlp and MultiInput ones are the policies themselves, whose default
+# extractor already follows the observation space (Flatten, or Combined for a Dict).
 POLICY_ALIASES: dict[str, type[BasePolicy]] = {
     "LstmPolicy": LstmPolicy,
+    "MlpLstmPolicy": LstmPolicy,
+    "CnnLstmPolicy": CnnLstmPolicy,
+    "MultiInputLstmPolicy": LstmPolicy,
     "GTrXLPolicy": GTrXLPolicy,
+    "MlpGTrXLPolicy": GTrXLPolicy,
+    "CnnGTrXLPolicy": CnnGTrXLPolicy,
+    "MultiInputGTrXLPolicy": GTrXLPolicy,
     "AsymmetricPolicy": AsymmetricPolicy,
+    "MlpAsymmetricPolicy": AsymmetricPolicy,
+    "CnnAsymmetricPolicy": CnnAsymmetricPolicy,
+    "MultiInputAsymmetricPolicy": AsymmetricPolicy,
 }
