@@ -23,7 +23,19 @@ from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.policies import RecurrentSequencePolicy, cat_states, sample_actions
+from sb3_ald.observations import (
+    Obs,
+    assign_obs,
+    index_obs,
+    map_obs,
+    numpy_obs_zeros,
+    stack_obs,
+    transposer,
+    zip_obs,
+)
+from sb3_ald.policies import RecurrentSequencePolicy, cat_states, numpy_state, torch_state
+
+__all__ = ["ActorLoop", "ActorSpec", "Trajectory", "numpy_state", "torch_state", "trajectory_batch"]
 
 
 @dataclass(frozen=True)
@@ -34,7 +46,7 @@ class ActorSpec:
     policy_class: type[RecurrentSequencePolicy]
     policy_kwargs: dict[str, Any]
     observation_space: spaces.Space
-    action_space: spaces.Discrete
+    action_space: spaces.Space
     n_steps: int
 
 
@@ -44,14 +56,14 @@ class Trajectory:
 
     actor_id: int
     version: int  # of the parameters that acted
-    observations: np.ndarray  # [T + 1, *obs]
+    observations: Obs  # [T + 1, *obs], or a dict of those
     episode_starts: np.ndarray  # [T + 1]
-    actions: np.ndarray  # [T]
+    actions: np.ndarray  # [T, *action_shape], unclipped
     rewards: np.ndarray  # [T]
     terminations: np.ndarray  # [T]
     truncations: np.ndarray  # [T]
     truncation_values: np.ndarray  # [T], the actor's value of the final observation at a time limit
-    behaviour_logits: np.ndarray  # [T, A]
+    behaviour_logits: np.ndarray  # [T, P], the action distribution's parameters
     initial_state: Any  # the actor's recurrent state before step 0, batch 1, as numpy arrays
     infos: list[dict[str, Any]]  # as a VecEnv gives them: terminal_observation, TimeLimit.truncated
     cpu_seconds: float  # the actor's CPU time for the T steps (acting and env)
@@ -93,7 +105,10 @@ class ActorLoop:
             self.spec.observation_space, self.spec.action_space, _no_schedule, **self.spec.policy_kwargs
         ).requires_grad_(False)
         self.policy.optimizer = None  # type: ignore[assignment]
-        self._obs, _ = self.env.reset(seed=self.seed)
+        # SB3 transposes channel-last images for the policy (VecTransposeImage); the actor does it here
+        self._to_policy = transposer(self.env.observation_space, self.spec.observation_space)
+        self._clip = self.spec.action_space if isinstance(self.spec.action_space, spaces.Box) else None
+        self._obs = self._policy_obs(self.env.reset(seed=self.seed)[0])
         self._start = True
         self._state = self.policy.initial_acting_state(1)
         self.partial_steps = 0  # env steps of the trajectory under way
@@ -105,26 +120,38 @@ class ActorLoop:
         self.policy.load_state_dict(tensors)
         self.version = version
 
+    def _policy_obs(self, obs: Obs) -> Obs:
+        return obs if self._to_policy is None else self._to_policy(obs)
+
     def rollout(self, on_step: Callable[[], None] | None = None) -> Trajectory:
         """Step ``n_steps``; ``on_step`` runs after each env step (a shared step counter, say)."""
         steps, env, policy = self.spec.n_steps, self.env, self.policy
-        obs_buf = np.zeros((steps + 1, *self.spec.observation_space.shape), np.float32)
+        dist = policy.action_dist
+        obs_buf = numpy_obs_zeros(self.spec.observation_space, (steps + 1,))
         starts = np.zeros(steps + 1, np.float32)
-        actions = np.zeros(steps, np.int64)
+        actions = np.zeros(
+            (steps, *dist.action_shape), np.float32 if dist.action_dtype.is_floating_point else np.int64
+        )
         rewards, truncation_values = np.zeros((2, steps), np.float32)
         terminations, truncations = np.zeros((2, steps), bool)
-        logits_buf = np.zeros((steps, self.spec.action_space.n), np.float32)
+        logits_buf = np.zeros((steps, dist.n_params), np.float32)
         infos: list[dict[str, Any]] = []
         initial_state, state = numpy_state(self._state), self._state
         began = time.thread_time()
         self.partial_steps = 0
         with th.no_grad():
             for t in range(steps):
-                obs_buf[t], starts[t] = self._obs, self._start
-                obs = th.as_tensor(obs_buf[t : t + 1])
+                assign_obs(obs_buf, t, self._obs)
+                starts[t] = self._start
+                obs = map_obs(th.as_tensor, index_obs(obs_buf, slice(t, t + 1)))
                 logits, state = policy.act(obs, th.ones(1) if self._start else None, state)
-                action = int(sample_actions(logits)[0])
-                obs, reward, terminated, truncated, info = env.step(action)
+                action = dist.sample(logits)[0].numpy()
+                env_action = (
+                    action if self._clip is None else np.clip(action, self._clip.low, self._clip.high)
+                )
+                obs, reward, terminated, truncated, info = env.step(
+                    env_action.item() if action.ndim == 0 else env_action
+                )
                 self.partial_steps += 1
                 if on_step is not None:
                     on_step()
@@ -134,12 +161,13 @@ class ActorLoop:
                 if self._start:
                     info = {**info, "terminal_observation": obs, "TimeLimit.truncated": truncations[t]}
                     if truncations[t]:
-                        final = th.as_tensor(np.asarray(obs, np.float32)[None])
+                        final = map_obs(lambda x: th.as_tensor(np.asarray(x)[None]), self._policy_obs(obs))
                         truncation_values[t] = policy.terminal_values(final, state).item()
                     obs, _ = env.reset()
                 infos.append(info)
-                self._obs = obs
-        obs_buf[steps], starts[steps] = self._obs, self._start
+                self._obs = self._policy_obs(obs)
+        assign_obs(obs_buf, steps, self._obs)
+        starts[steps] = self._start
         self._state = state
         return Trajectory(
             self.actor_id,
@@ -170,24 +198,6 @@ def _no_schedule(_: float) -> float:
     return 0.0  # actors never step an optimizer
 
 
-def numpy_state(state: Any) -> Any:
-    """A recurrent state (tensors in tuples / NamedTuples) as numpy arrays, to pickle cheaply."""
-    return _map_state(state, lambda x: x.detach().cpu().numpy().copy())
-
-
-def torch_state(state: Any, device: th.device | str = "cpu") -> Any:
-    return _map_state(state, lambda x: th.tensor(x, device=device))  # a copy: Ray hands read-only arrays
-
-
-def _map_state(state: Any, fn: Callable[[Any], Any]) -> Any:
-    if state is None:
-        return None
-    if isinstance(state, tuple):
-        mapped = [_map_state(x, fn) for x in state]
-        return type(state)(*mapped) if hasattr(state, "_fields") else tuple(mapped)
-    return fn(state)
-
-
 def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> TrajectoryBatch:
     """Trajectories of distinct actors side by side, as the learner's time-major batch."""
 
@@ -196,15 +206,18 @@ def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> Traje
         return th.as_tensor(array, dtype=dtype, device=device)
 
     return TrajectoryBatch(
-        observations=stack("observations"),
+        observations=map_obs(
+            lambda x: th.as_tensor(x, device=device), stack_obs([t.observations for t in trajectories], 1)
+        ),
         episode_starts=stack("episode_starts"),
         actions=stack("actions"),
         rewards=stack("rewards"),
         terminations=stack("terminations"),
         truncations=stack("truncations"),
         truncation_values=stack("truncation_values"),
-        final_observations=th.as_tensor(
-            np.stack([_final_observations(t) for t in trajectories], axis=1), device=device
+        final_observations=map_obs(
+            lambda x: th.as_tensor(x, device=device),
+            stack_obs([_final_observations(t) for t in trajectories], 1),
         ),
         behaviour_logits=stack("behaviour_logits"),
         initial_state=cat_states([torch_state(t.initial_state, device) for t in trajectories]),
@@ -212,9 +225,20 @@ def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> Traje
     )
 
 
-def _final_observations(trajectory: Trajectory) -> np.ndarray:
-    """[T, *obs]: the final observation where a time limit cut the episode, zeros elsewhere."""
-    final = np.zeros_like(trajectory.observations[:-1])
+def _final_observations(trajectory: Trajectory) -> Obs:
+    """[T, *obs]: the final observation where a time limit cut the episode, zeros elsewhere.
+
+    The infos carry the env's own final observation; the trajectory's are the policy's (transposed
+    images), so the shape of the latter decides.
+    """
+    final = map_obs(lambda x: np.zeros_like(x[:-1]), trajectory.observations)
     for t in np.flatnonzero(trajectory.truncations):
-        final[t] = trajectory.infos[t]["terminal_observation"]
+        step = index_obs(trajectory.observations, t)
+        terminal = trajectory.infos[t]["terminal_observation"]
+        assign_obs(final, t, zip_obs(_as_shape, terminal, step))
     return final
+
+
+def _as_shape(observation: np.ndarray, like: np.ndarray) -> np.ndarray:
+    observation = np.asarray(observation)
+    return observation if observation.shape == like.shape else np.moveaxis(observation, -1, -3)

@@ -12,6 +12,7 @@ parameters. ``predict`` runs the actor: it is the model to deploy.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar
@@ -22,7 +23,6 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.distill import Distiller, HogwildAdam
-from sb3_ald.losses import categorical_kl
 from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, SequenceOutput
 from sb3_ald.sync import Pacer, SharedExclusiveLock
 from sb3_ald.vmpo import VMPO
@@ -38,7 +38,8 @@ class ALD(VMPO):
 
     :param policy: the actor ("LstmPolicy" by default in the paper; any recurrent policy alias or class).
     :param learner_policy: the learner ("GTrXLPolicy").
-    :param learner_policy_kwargs: the learner's constructor arguments (``d_model``, ``n_layers``, ...).
+    :param learner_policy_kwargs: the learner's constructor arguments (``d_model``, ``n_layers``, ...);
+        its features extractor is the actor's unless given here.
     :param n_distill_workers: N_D, distill threads; with 0 the learner's thread distills inline after
         each update, up to the DpRL (as synchronous mode does).
     :param replay_size: trajectories the distillation replay keeps (FIFO).
@@ -115,8 +116,9 @@ class ALD(VMPO):
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        learner_kwargs = {"features_extractor_class": self._actor_extractor(), **self.learner_policy_kwargs}
         self.learner = self.learner_policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, **self.learner_policy_kwargs
+            self.observation_space, self.action_space, self.lr_schedule, **learner_kwargs
         ).to(self.device)
         super()._setup_model()  # the actor (self.policy), the duals, the acting and target copies
         self.policy.optimizer = HogwildAdam(self.policy.parameters(), lr=self.lr_schedule(1))
@@ -138,6 +140,15 @@ class ALD(VMPO):
             learning_rate=lambda: self.lr_schedule(self._current_progress_remaining),
         )
         self._offer_actor()
+
+    def _actor_extractor(self) -> type | None:
+        """The actor's features extractor class, which the learner takes unless told otherwise (a
+        ``CnnLstmPolicy`` actor gets a CNN learner); None: the policy's default for the space."""
+        explicit = self.policy_kwargs.get("features_extractor_class")
+        if explicit is not None:
+            return explicit
+        default = inspect.signature(self.policy_class.__init__).parameters.get("features_extractor_class")
+        return None if default is None or default.default is inspect.Parameter.empty else default.default
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -247,7 +258,7 @@ class ALD(VMPO):
 
     def _regulariser(self, batch: TrajectoryBatch, logits: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
         """KL(pi_A || pi_L), with gradient into the learner only."""
-        kl = categorical_kl(batch.behaviour_logits.detach(), logits).mean()
+        kl = self.learner.action_dist.kl(batch.behaviour_logits.detach(), logits).mean()
         return self.learner_kl_coef * kl, {"train/learner_actor_kl": kl.item()}
 
     def _publish_target(self) -> None:

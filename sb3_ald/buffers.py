@@ -8,6 +8,7 @@ from typing import Any, NamedTuple
 
 import torch as th
 
+from sb3_ald.observations import Obs, cat_obs, map_obs
 from sb3_ald.policies import assign_state, cat_states, index_state
 
 # Fields indexed [T(+1), B, ...] (batch on axis 1), and those indexed [B] (axis 0).
@@ -31,23 +32,25 @@ _STATES = ("initial_state", "learner_state")
 class TrajectoryBatch:
     """`T` steps of `B` trajectories, time-major, with the actor's recurrent state before step 0.
 
-    ``observations`` and ``episode_starts`` hold ``T + 1`` steps: the last is the observation after
-    the last action, whose value bootstraps the returns (it starts the next trajectory of that env).
-    ``final_observations`` holds the final observation at steps where a time limit cut the episode
+    Observations are a tensor, or a dict of tensors for a ``Dict`` space (every helper indexes them
+    key by key). ``observations`` and ``episode_starts`` hold ``T + 1`` steps: the last is the
+    observation after the last action, whose value bootstraps the returns (it starts the next
+    trajectory of that env). ``final_observations`` holds the final observation at steps where a
+    time limit cut the episode
     (zeros elsewhere), and ``truncation_values`` its unnormalised value, bootstrapped by the acting
     model and replaced by the target model's in the learner runner pass. The runner may also fill
     the ``learner_state`` it carries per env and the target model's ``target_logits`` and
     (unnormalised) ``target_values``.
     """
 
-    observations: th.Tensor
+    observations: Obs
     episode_starts: th.Tensor
     actions: th.Tensor
     rewards: th.Tensor
     terminations: th.Tensor
     truncations: th.Tensor
     truncation_values: th.Tensor
-    final_observations: th.Tensor
+    final_observations: Obs
     behaviour_logits: th.Tensor
     initial_state: Any
     env_ids: th.Tensor
@@ -79,12 +82,12 @@ class TrajectoryBatch:
         return TrajectoryBatch(env_ids=th.cat([b.env_ids for b in batches]), **fields)
 
 
-def _index(x: th.Tensor | None, index: th.Tensor | slice) -> th.Tensor | None:
-    return None if x is None else x[:, index]
+def _index(x: Obs | None, index: th.Tensor | slice) -> Obs | None:
+    return None if x is None else map_obs(lambda v: v[:, index], x)
 
 
-def _cat(xs: list[th.Tensor | None]) -> th.Tensor | None:
-    return None if xs[0] is None else th.cat(xs, dim=1)
+def _cat(xs: list[Obs | None]) -> Obs | None:
+    return None if xs[0] is None else cat_obs(xs, dim=1)
 
 
 class TrajectoryAccumulator:
@@ -126,7 +129,7 @@ class TrajectoryAccumulator:
 class ReplaySample(NamedTuple):
     """What distillation needs of `n` trajectories: the actor's inputs and the learner's targets."""
 
-    observations: th.Tensor  # [T, n, *obs]
+    observations: Obs  # [T, n, *obs], or a dict of those
     episode_starts: th.Tensor  # [T, n]
     initial_state: Any  # the actor's recurrent state before step 0
     target_logits: th.Tensor  # [T, n, A]
@@ -157,7 +160,7 @@ class ReplayBuffer:
         """Keep the rollout's trajectories (the runner must have set its target logits and values)."""
         steps = rollout.n_steps
         fields = ReplaySample(
-            rollout.observations[:steps],
+            map_obs(lambda x: x[:steps], rollout.observations),
             rollout.episode_starts[:steps],
             rollout.initial_state,
             rollout.target_logits,
@@ -174,7 +177,7 @@ class ReplayBuffer:
             for stored, new in zip(
                 self._storage[:2] + self._storage[3:], fields[:2] + fields[3:], strict=True
             ):
-                stored[:, slots] = new
+                _assign_columns(stored, slots, new)
             assign_state(self._storage.initial_state, slots, fields.initial_state)
             self._next = (self._next + n) % self.capacity
             self._count = min(self._count + n, self.capacity)
@@ -190,9 +193,9 @@ class ReplayBuffer:
             }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state["storage"] is not None and state["storage"].observations.shape[1] != self.capacity:
+        if state["storage"] is not None and state["storage"].target_values.shape[1] != self.capacity:
             raise ValueError(
-                f"the saved replay holds {state['storage'].observations.shape[1]} trajectories, "
+                f"the saved replay holds {state['storage'].target_values.shape[1]} trajectories, "
                 f"this one {self.capacity}: replay_size must match"
             )
         with self._lock:
@@ -208,9 +211,17 @@ class ReplayBuffer:
             return _sample_fields(self._storage, index)
 
 
+def _assign_columns(stored: Obs, slots: th.Tensor, new: Obs) -> None:
+    if isinstance(stored, dict):
+        for key, value in stored.items():
+            value[:, slots] = new[key]
+    else:
+        stored[:, slots] = new
+
+
 def _sample_fields(sample: ReplaySample, index: th.Tensor) -> ReplaySample:
-    index = index.to(sample.observations.device)
-    tensors = [x.index_select(1, index) for x in (*sample[:2], *sample[3:])]
+    index = index.to(sample.episode_starts.device)
+    tensors = [map_obs(lambda x: x.index_select(1, index), x) for x in (*sample[:2], *sample[3:])]
     return ReplaySample(
         tensors[0], tensors[1], index_state(sample.initial_state, index), tensors[2], tensors[3]
     )

@@ -20,7 +20,6 @@ from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
     NonFiniteError,
     all_finite,
-    categorical_kl,
     value_distillation_loss,
 )
 from sb3_ald.policies import RecurrentSequencePolicy
@@ -141,7 +140,7 @@ class Distiller:
             return False
         began = time.perf_counter()
         out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
-        policy_kl = categorical_kl(out.logits, batch.target_logits).mean()
+        policy_kl = self.actor.action_dist.kl(out.logits, batch.target_logits).mean()
         # the targets are stored unnormalised: normalise them with the actor's current statistics
         value_loss = value_distillation_loss(out.values, self.actor.value_net.normalise(batch.target_values))
         loss = self.policy_coef * policy_kl + self.value_coef * value_loss

@@ -16,11 +16,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor, VecTransposeImage
 
 from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
 from sb3_ald.actor_pool import ActorPool, ProcessActorPool
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.observations import index_obs
 from sb3_ald.ray_pool import RayActorPool
 
 _POLL_S = 0.05
@@ -105,7 +106,7 @@ class PoolActing:
                     "dones": step_dones,
                     "rewards": trajectory.rewards[t : t + 1],
                     "actions": trajectory.actions[t : t + 1],
-                    "new_obs": trajectory.observations[t + 1 : t + 2],
+                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
                     "actor_id": trajectory.actor_id,
                 }
             )
@@ -125,7 +126,8 @@ def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
         return gym.spec(env)
     wrapped = env
     while isinstance(wrapped, VecEnvWrapper):
-        if not isinstance(wrapped, VecMonitor):  # VecMonitor only repeats what each actor's own Monitor does
+        # VecMonitor only repeats what each actor's own Monitor does; actors transpose images themselves
+        if not isinstance(wrapped, (VecMonitor, VecTransposeImage)):
             raise ValueError(
                 f"actors={actors!r} cannot carry {type(wrapped).__name__} to the actor processes: use "
                 "actors='vecenv', or apply a gymnasium wrapper inside the env constructor (wrapper_class / "

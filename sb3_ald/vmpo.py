@@ -27,7 +27,6 @@ from typing import Any, ClassVar, TypeVar
 import gymnasium as gym
 import numpy as np
 import torch as th
-import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -40,7 +39,7 @@ from torch import nn
 from sb3_ald.actor import Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.distributions import Categorical
+from sb3_ald.distributions import make_distribution
 from sb3_ald.learner import Learner
 from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
@@ -50,13 +49,20 @@ from sb3_ald.losses import (
     vmpo_loss,
     vtrace,
 )
+from sb3_ald.observations import (
+    assign_obs,
+    check_observation_space,
+    index_obs,
+    map_obs,
+    obs_as_tensor,
+    obs_zeros,
+)
 from sb3_ald.policies import (
     POLICY_ALIASES,
     RecurrentSequencePolicy,
     SequenceOutput,
     cat_states,
     index_state,
-    sample_actions,
 )
 from sb3_ald.pool_acting import PoolActing, pool_env
 from sb3_ald.ray_pool import check_ray_installed
@@ -67,12 +73,16 @@ _ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
 
 
 class VMPODuals(nn.Module):
-    """V-MPO's Lagrange multipliers, softplus-parameterised: temperature eta and KL multiplier alpha."""
+    """V-MPO's Lagrange multipliers, softplus-parameterised: temperature eta and KL multiplier alpha.
 
-    def __init__(self, initial_eta: float, initial_alpha: float) -> None:
+    alpha is one scalar, or one per part of a decoupled trust region (a Gaussian's mean and covariance).
+    """
+
+    def __init__(self, initial_eta: float, initial_alpha: float, n_alpha: int = 1) -> None:
         super().__init__()
         self.eta = nn.Parameter(th.tensor(inverse_softplus(initial_eta)))
-        self.alpha = nn.Parameter(th.tensor(inverse_softplus(initial_alpha)))
+        alpha = th.tensor(inverse_softplus(initial_alpha))
+        self.alpha = nn.Parameter(alpha if n_alpha == 1 else alpha.repeat(n_alpha))
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
@@ -103,7 +113,10 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
     :param initial_eta: initial temperature.
     :param initial_alpha: initial KL multiplier (the paper sweeps 0.1, 0.5, 1, 5).
     :param eps_eta: temperature constraint.
-    :param eps_alpha: KL constraint.
+    :param eps_alpha: KL constraint (discrete action spaces).
+    :param eps_alpha_mean: KL constraint on a Gaussian policy's mean (Box actions; V-MPO's decoupled
+        trust region, each part with its own multiplier).
+    :param eps_alpha_cov: KL constraint on a Gaussian policy's covariance (Box actions).
     :param top_fraction: fraction of the batch's advantages V-MPO keeps (the top half).
     :param vf_coef: weight of the (PopArt-normalised) value loss.
     :param max_grad_norm: gradient clipping; None disables it, as in the paper.
@@ -139,6 +152,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         initial_alpha: float = 1.0,
         eps_eta: float = 0.1,
         eps_alpha: float = 0.004,
+        eps_alpha_mean: float = 0.01,
+        eps_alpha_cov: float = 5e-5,
         top_fraction: float = 0.5,
         vf_coef: float = 0.5,
         max_grad_norm: float | None = None,
@@ -171,7 +186,12 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
         for name, value in (("initial_eta", initial_eta), ("initial_alpha", initial_alpha)):
             _positive(name, value)
-        for name, value in (("eps_eta", eps_eta), ("eps_alpha", eps_alpha)):
+        for name, value in (
+            ("eps_eta", eps_eta),
+            ("eps_alpha", eps_alpha),
+            ("eps_alpha_mean", eps_alpha_mean),
+            ("eps_alpha_cov", eps_alpha_cov),
+        ):
             _positive(name, value)
         _positive("vf_coef", vf_coef, allow_zero=True)
         if not 0.0 < top_fraction <= 1.0:
@@ -186,10 +206,10 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             check_ray_installed()
         if isinstance(env, str):
             probe = gym.make(env)
-            _check_action_space(probe.action_space, self)
+            _check_spaces(probe, self)
             probe.close()
         elif env is not None:
-            _check_action_space(env.action_space, self)
+            _check_spaces(env, self)
         self.n_actors = n_envs
         if actors != "vecenv":
             if vec_env_cls is not None:
@@ -222,7 +242,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             seed=seed,
             device=device,
             _init_setup_model=False,
-            supported_action_spaces=(spaces.Discrete,),
+            supported_action_spaces=(spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box),
         )
         self.batch_size = batch_size
         self.target_update_interval = target_update_interval
@@ -231,6 +251,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self.initial_alpha = initial_alpha
         self.eps_eta = eps_eta
         self.eps_alpha = eps_alpha
+        self.eps_alpha_mean = eps_alpha_mean
+        self.eps_alpha_cov = eps_alpha_cov
         self.top_fraction = top_fraction
         self.max_grad_norm = max_grad_norm
         self.async_learner = async_learner
@@ -248,7 +270,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         ).to(self.device)
-        self.duals = VMPODuals(self.initial_eta, self.initial_alpha).to(self.device)
+        parts = len(self.policy.action_dist.trust_region_names)
+        self.duals = VMPODuals(self.initial_eta, self.initial_alpha, parts).to(self.device)
         self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self.lr_schedule(1))
         self._setup_learner_loop()
 
@@ -384,7 +407,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         random.setstate(state["rng"]["random"])
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        _check_action_space(env.action_space, self)
+        _check_spaces(env, self)
         if self.actors != "vecenv":
             env, self.n_actors = pool_env(env, self.actors, self.n_actors, self.seed)
         super().set_env(env, force_reset)
@@ -491,28 +514,30 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             return self._collect_from_actors(callback)
         self._refresh_acting_policy()
         policy, device, n_envs = self.acting_policy, self.device, env.num_envs
-        obs_shape = self.observation_space.shape
-        observations = th.zeros((n_rollout_steps + 1, n_envs, *obs_shape), device=device)
+        dist, space = policy.action_dist, self.observation_space
+        observations = obs_zeros(space, (n_rollout_steps + 1, n_envs), device)
         episode_starts = th.zeros((n_rollout_steps + 1, n_envs), device=device)
-        logits = th.zeros((n_rollout_steps, n_envs, self.action_space.n), device=device)
-        actions = th.zeros((n_rollout_steps, n_envs), dtype=th.long, device=device)
+        logits = th.zeros((n_rollout_steps, n_envs, dist.n_params), device=device)
+        actions = th.zeros(
+            (n_rollout_steps, n_envs, *dist.action_shape), dtype=dist.action_dtype, device=device
+        )
         reward_buf, truncation_values = th.zeros((2, n_rollout_steps, n_envs))
-        final_observations = th.zeros((n_rollout_steps, n_envs, *obs_shape))
+        final_observations = obs_zeros(space, (n_rollout_steps, n_envs))
         done_buf, truncation_buf = np.zeros((2, n_rollout_steps, n_envs), dtype=bool)
         state = initial_state = self._acting_state
         callback.on_rollout_start()
         acting_s = 0.0
         for t in range(n_rollout_steps):
             began = time.perf_counter()
-            observations[t] = th.as_tensor(self._last_obs)
+            assign_obs(observations, t, self._last_obs)
             episode_starts[t] = th.as_tensor(self._last_episode_starts)
             # no state to reset on most steps: skip the masking then
             starts = episode_starts[t] if self._last_episode_starts.any() else None
             with th.no_grad():
-                logits[t], state = policy.act(observations[t], starts, state)
-                actions[t] = sample_actions(logits[t])
+                logits[t], state = policy.act(index_obs(observations, t), starts, state)
+                actions[t] = dist.sample(logits[t])
             try:
-                new_obs, rewards, dones, infos = env.step(actions[t].cpu().numpy())
+                new_obs, rewards, dones, infos = env.step(self._env_actions(actions[t]))
             except _ENV_DIED as error:
                 _close_env(env)
                 raise RuntimeError(f"an environment subprocess died: {error!r}") from error
@@ -527,9 +552,9 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                 ]
             if truncation_buf[t].any():
                 for i in np.flatnonzero(truncation_buf[t]):
-                    final_observations[t, i] = th.as_tensor(infos[i]["terminal_observation"])
+                    assign_obs(final_observations, (t, i), infos[i]["terminal_observation"])
                 truncation_values[t] = self._truncation_values(
-                    final_observations[t], truncation_buf[t], state
+                    index_obs(final_observations, t), truncation_buf[t], state
                 )
 
             callback.update_locals(locals())
@@ -542,7 +567,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                 return None
             self._update_info_buffer(infos, dones)
             self._last_obs, self._last_episode_starts = new_obs, dones
-        observations[-1] = th.as_tensor(self._last_obs)
+        assign_obs(observations, -1, self._last_obs)
         episode_starts[-1] = th.as_tensor(self._last_episode_starts)
         self._acting_state = state
         self._acting_time.add(acting_s, n_rollout_steps * n_envs)
@@ -556,7 +581,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             terminations=th.as_tensor(done_buf & ~truncation_buf, device=device),
             truncations=th.as_tensor(truncation_buf, device=device),
             truncation_values=truncation_values.to(device),
-            final_observations=final_observations.to(device),
+            final_observations=obs_as_tensor(final_observations, device),
             behaviour_logits=logits,
             initial_state=initial_state,
             env_ids=th.arange(n_envs),
@@ -571,9 +596,17 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         values = th.zeros(len(truncated))
         with th.no_grad():
             values[idx] = self.acting_policy.terminal_values(
-                final_observations[idx].to(self.device), index_state(state, idx)
+                obs_as_tensor(index_obs(final_observations, idx), self.device), index_state(state, idx)
             ).cpu()
         return values
+
+    def _env_actions(self, actions: th.Tensor) -> np.ndarray:
+        """What the envs get: Box actions clipped to the bounds, as SB3 does (the unclipped action is
+        what is stored and scored)."""
+        actions = actions.cpu().numpy()
+        if isinstance(self.action_space, spaces.Box):
+            return np.clip(actions, self.action_space.low, self.action_space.high)
+        return actions
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
@@ -620,14 +653,16 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         episode up to the cut, and the call costs less than splitting the sequence at every cut.
         """
         target, steps = self.target_policy, rollout.n_steps
-        out = target.forward_sequence(rollout.observations[:steps], rollout.episode_starts[:steps], state)
+        out = target.forward_sequence(
+            index_obs(rollout.observations, slice(steps)), rollout.episode_starts[:steps], state
+        )
         cut = th.nonzero(rollout.truncations)
         if len(cut):
             t, b, k = cut[:, 0], cut[:, 1], th.arange(len(cut))
             length = int(t.max()) + 2
-            observations = rollout.observations[:length, b].clone()
+            observations = map_obs(lambda x: x[:length, b].clone(), rollout.observations)
             episode_starts = rollout.episode_starts[:length, b].clone()
-            observations[t + 1, k] = rollout.final_observations[t, b]
+            assign_obs(observations, (t + 1, k), index_obs(rollout.final_observations, (t, b)))
             episode_starts[t + 1, k] = 0.0
             values = target.forward_sequence(observations, episode_starts, index_state(state, b)).values
             rollout.truncation_values[t, b] = target.value_net.unnormalise(values[t + 1, k])
@@ -647,6 +682,12 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         """An extra learner loss on the online logits (ALD: KL to the actor); VMPO has none."""
         return None
 
+    def _trust_region_eps(self) -> float | tuple[float, ...]:
+        """One KL bound per part of the trust region: the Gaussian's mean and covariance, or the whole KL."""
+        if self.learner_model.action_dist.trust_region_names == ("mean", "cov"):
+            return self.eps_alpha_mean, self.eps_alpha_cov
+        return self.eps_alpha
+
     def _learner_loss(self, batch: TrajectoryBatch) -> tuple[th.Tensor, th.Tensor, dict[str, float]]:
         """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages.
 
@@ -658,9 +699,9 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             batch.observations, batch.episode_starts, self._learner_start_state(batch)
         )
         target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
-        actions = batch.actions[..., None]
-        behaviour_log_probs = F.log_softmax(batch.behaviour_logits, -1).gather(-1, actions)[..., 0]
-        target_log_probs = F.log_softmax(target_logits, -1).gather(-1, actions)[..., 0]
+        dist = policy.action_dist
+        behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
+        target_log_probs = dist.log_prob(target_logits, batch.actions)
         values = popart.unnormalise(out.values.detach())
         returns = vtrace(
             behaviour_log_probs,
@@ -674,7 +715,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             truncation_values=batch.truncation_values,
         )
         vmpo = vmpo_loss(
-            Categorical(out.logits.shape[-1]),  # VMPO is Discrete-only for now
+            dist,
             out.logits[:steps],
             target_logits,
             batch.actions,
@@ -682,7 +723,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             self.duals.eta,
             self.duals.alpha,
             eps_eta=self.eps_eta,
-            eps_alpha=self.eps_alpha,
+            eps_alpha=self._trust_region_eps(),
             top_fraction=self.top_fraction,
         )
         value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
@@ -690,12 +731,14 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             "train/policy_loss": vmpo.policy_loss.item(),
             "train/eta_loss": vmpo.eta_loss.item(),
             "train/alpha_loss": vmpo.alpha_loss.item(),
-            "train/kl": vmpo.kl.item(),
             "train/eta": vmpo.eta.item(),
-            "train/alpha": vmpo.alpha.item(),
             "train/value_loss": value_loss.item(),
             "train/advantage_std": returns.advantages.std().item(),
         }
+        names = dist.trust_region_names
+        suffixes = [""] if len(names) == 1 else [f"_{name}" for name in names]
+        for suffix, kl, alpha in zip(suffixes, vmpo.kl.reshape(-1), vmpo.alpha.reshape(-1), strict=True):
+            stats[f"train/kl{suffix}"], stats[f"train/alpha{suffix}"] = kl.item(), alpha.item()
         loss = vmpo.total + self.vf_coef * value_loss
         regulariser = self._regulariser(batch, out.logits[:steps])
         if regulariser is not None:
@@ -819,9 +862,14 @@ def _with_suffix(path: str | Path) -> Path:
     return path if path.suffix else path.with_suffix(".pt")
 
 
-def _check_action_space(action_space: spaces.Space, algo: object) -> None:
-    if not isinstance(action_space, spaces.Discrete):
-        raise ValueError(f"{type(algo).__name__} supports Discrete action spaces, got {action_space}")
+def _check_spaces(env: Any, algo: object) -> None:
+    """Refuse, before anything starts, the spaces no policy here can take (with what is accepted)."""
+    name = type(algo).__name__
+    check_observation_space(env.observation_space, name)
+    try:
+        make_distribution(env.action_space)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
 
 
 def _close_env(env: VecEnv) -> None:
