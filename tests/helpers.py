@@ -1,5 +1,6 @@
 """Test helpers: a minimal memory task (registered, for actor processes), an env that breaks, an env
-with continuous actions, an interrupting callback; what actor-pool tests run in other processes."""
+with an action space the algorithms refuse, an interrupting callback, an env of any spaces; what
+actor-pool tests run in other processes."""
 
 import os
 import threading
@@ -99,12 +100,12 @@ class ShiftReward(gym.RewardWrapper, gym.utils.RecordConstructorArgs):
         return reward + self.shift
 
 
-class BoxActions(gym.Wrapper):
-    """The wrapped env with a continuous action space, which the algorithms must refuse."""
+class TupleActions(gym.Wrapper):
+    """The wrapped env with a Tuple action space, which the algorithms must refuse."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self.action_space = spaces.Box(-1, 1, (2,))
+        self.action_space = spaces.Tuple([spaces.Discrete(2), spaces.Discrete(3)])
 
 
 class StopAtSuccess(BaseCallback):
@@ -217,3 +218,76 @@ def hold_lock(lock, held) -> None:
     lock.acquire()
     held.set()
     time.sleep(600)
+
+
+OBSERVATION_KINDS = (
+    "box",
+    "image",
+    "image-channel-first",
+    "discrete",
+    "multidiscrete",
+    "multibinary",
+    "dict",
+)
+ACTION_KINDS = ("discrete", "multidiscrete", "multibinary", "box")
+
+
+def observation_space(kind: str) -> spaces.Space:
+    if kind == "box":
+        return spaces.Box(-1.0, 1.0, (3,), np.float32)
+    if kind == "image":  # channel-last uint8, as MiniGrid's ImgObsWrapper gives: SB3 transposes it
+        return spaces.Box(0, 255, (7, 7, 3), np.uint8)
+    if kind == "image-channel-first":
+        return spaces.Box(0, 255, (3, 7, 7), np.uint8)
+    if kind == "discrete":
+        return spaces.Discrete(5)
+    if kind == "multidiscrete":
+        return spaces.MultiDiscrete([3, 4])
+    if kind == "multibinary":
+        return spaces.MultiBinary(4)
+    if kind == "dict":
+        # CombinedExtractor runs NatureCNN on images, which needs 36 x 36 at least
+        image = spaces.Box(0, 255, (36, 36, 3), np.uint8)
+        return spaces.Dict({"image": image, "cue": spaces.Discrete(2), "vec": observation_space("box")})
+    raise ValueError(kind)
+
+
+def action_space(kind: str) -> spaces.Space:
+    return {
+        "discrete": spaces.Discrete(3),
+        "multidiscrete": spaces.MultiDiscrete([2, 3]),
+        "multibinary": spaces.MultiBinary(3),
+        "box": spaces.Box(-1.0, 1.0, (2,), np.float32),
+    }[kind]
+
+
+class SpacesEnv(gym.Env):
+    """Any observation and action space SB3 takes, with a reward that depends on the action: random
+    observations from the space, episodes of `length` steps ending in a time limit (so the final
+    observation bootstraps), reward 1 minus the distance of the action to the space's first element."""
+
+    def __init__(self, obs: str = "box", act: str = "discrete", length: int = 6) -> None:
+        self.observation_space, self.action_space = observation_space(obs), action_space(act)
+        self.length, self._t = length, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.observation_space.seed(int(self.np_random.integers(2**31)))
+        self._t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        assert self.action_space.contains(np.asarray(action, self.action_space.dtype)), action
+        self._t += 1
+        distance = float(np.abs(np.asarray(action, np.float64) - self._best()).mean())
+        truncated = self._t >= self.length
+        return self.observation_space.sample(), 1.0 - distance, False, truncated, {}
+
+    def _best(self) -> np.ndarray:
+        space = self.action_space
+        return np.asarray(space.low if isinstance(space, spaces.Box) else 0, np.float64)
+
+
+SPACES_ID = "sb3-ald-tests/Spaces-v0"
+if SPACES_ID not in gym.registry:
+    gym.register(SPACES_ID, entry_point=SpacesEnv)

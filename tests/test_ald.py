@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import BoxActions, Interrupt, RecallEnv, worker_threads
+from helpers import Interrupt, RecallEnv, TupleActions, worker_threads
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -334,9 +334,9 @@ def test_bad_arguments(kwargs, name):
     assert worker_threads() == []
 
 
-def test_continuous_actions_are_refused():
-    with pytest.raises(ValueError, match="Discrete"):
-        ALD("LstmPolicy", BoxActions(gym.make("IMaze-9-v0")))
+def test_tuple_actions_are_refused_at_construction():
+    with pytest.raises(ValueError, match=r"ALD: .*Discrete, MultiDiscrete, MultiBinary and Box.*Tuple"):
+        ALD("LstmPolicy", TupleActions(gym.make("IMaze-9-v0")))
 
 
 def test_ald_learns_to_recall_with_the_actor_distilled_from_the_learner():

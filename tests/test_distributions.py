@@ -17,7 +17,6 @@ from sb3_ald.distributions import (
     make_distribution,
 )
 from sb3_ald.losses import ETA_EPSILON, categorical_kl, inverse_softplus, vmpo_loss
-from sb3_ald.policies import sample_actions
 
 LN2 = math.log(2.0)
 DISTS = [Categorical(5), MultiCategorical((3, 1, 4)), Bernoulli(3), DiagGaussian(2)]
@@ -174,10 +173,8 @@ def test_seeded_categorical_sample_is_gumbel_max():
     ours = Categorical(5).sample(logits)
     th.manual_seed(123)
     formula = (logits - th.empty_like(logits).exponential_().log()).argmax(-1)
-    th.manual_seed(123)
-    acting = sample_actions(logits)
-    assert th.equal(ours, formula) and th.equal(ours, acting)
-    assert th.equal(Categorical(5).sample(logits, deterministic=True), sample_actions(logits, True))
+    assert th.equal(ours, formula)
+    assert th.equal(Categorical(5).sample(logits, deterministic=True), logits.argmax(-1))
 
 
 # ----------------------------------------------------------------------------- large logits

@@ -8,13 +8,13 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 import sb3_ald  # noqa: F401
+from sb3_ald.distributions import Categorical
 from sb3_ald.gtrxl import GTrXLMemory
 from sb3_ald.policies import (
     POLICY_ALIASES,
     AsymmetricPolicy,
     GTrXLPolicy,
     LstmPolicy,
-    sample_actions,
 )
 
 SMALL_GTRXL = dict(d_model=32, n_layers=2, n_heads=4, head_dim=8, mem_len=16)
@@ -165,16 +165,18 @@ def test_evaluate_policy_runs_the_recurrent_policy(name):
     assert 0.0 <= mean <= 1.0
 
 
-def test_sample_actions_follows_the_softmax():
+def test_categorical_sampling_follows_the_softmax():
     th.manual_seed(0)
     logits = th.tensor([[0.0, 1.0, 2.0, -1.0]]).expand(40000, 4)
-    counts = th.bincount(sample_actions(logits), minlength=4).float() / 40000
+    dist = Categorical(4)
+    counts = th.bincount(dist.sample(logits), minlength=4).float() / 40000
     th.testing.assert_close(counts, th.softmax(logits[0], -1), atol=0.01, rtol=0)
-    assert sample_actions(logits[:2], deterministic=True).tolist() == [2, 2]
+    assert dist.sample(logits[:2], deterministic=True).tolist() == [2, 2]
 
 
 def test_policy_aliases_and_metafetch_shapes():
-    assert set(POLICY_ALIASES) == {"LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy"}
+    names = {"LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy", "MlpLstmPolicy", "CnnLstmPolicy"}
+    assert names <= set(POLICY_ALIASES)
     policy, env = make("gtrxl", "MetaFetch-4-v0")
     obs, _ = env.reset(seed=0)
     assert policy.features_dim == 4 * 15 * 3
@@ -184,10 +186,12 @@ def test_policy_aliases_and_metafetch_shapes():
 
 def test_bad_arguments():
     env = gym.make("IMaze-9-v0")
-    box = gym.spaces.Box(-1, 1, (2,))
+    tuple_space = gym.spaces.Tuple([gym.spaces.Discrete(2), gym.spaces.Discrete(3)])
     for cls in POLICY_ALIASES.values():
-        with pytest.raises(ValueError, match="Discrete"):
-            cls(env.observation_space, box, lambda _: 1e-3)
+        with pytest.raises(ValueError, match=r"action spaces.*Tuple"):
+            cls(env.observation_space, tuple_space, lambda _: 1e-3)
+        with pytest.raises(ValueError, match=r"observation spaces.*Tuple"):
+            cls(tuple_space, env.action_space, lambda _: 1e-3)
     with pytest.raises(ValueError, match="lstm_hidden_size"):
         LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-3, lstm_hidden_size=0)
     with pytest.raises(ValueError, match="d_model"):

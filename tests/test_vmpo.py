@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import BoxActions, Interrupt, worker_threads
+from helpers import Interrupt, TupleActions, worker_threads
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -231,9 +231,9 @@ def test_a_gym_env_is_wrapped_in_a_vec_env():
     assert model.num_timesteps == 40
 
 
-def test_continuous_actions_are_refused():
-    with pytest.raises(ValueError, match="Discrete"):
-        VMPO("LstmPolicy", BoxActions(gym.make("IMaze-9-v0")))
+def test_tuple_actions_are_refused_at_construction():
+    with pytest.raises(ValueError, match=r"VMPO: .*Discrete, MultiDiscrete, MultiBinary and Box.*Tuple"):
+        VMPO("LstmPolicy", TupleActions(gym.make("IMaze-9-v0")))
 
 
 def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():

@@ -1,0 +1,210 @@
+"""Every space RecurrentPPO takes, for ALD and VMPO: learn, predict, save/load, evaluate_policy, pools."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from helpers import ACTION_KINDS, OBSERVATION_KINDS, SPACES_ID, SpacesEnv, action_space, observation_space
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_ald  # noqa: F401
+from sb3_ald.ald import ALD
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.policies import CnnLstmPolicy, LstmPolicy
+from sb3_ald.vmpo import VMPO
+
+SMALL_GTRXL = dict(d_model=16, n_layers=1, n_heads=2, head_dim=8, mem_len=8)
+CASES = (
+    [(obs, "discrete") for obs in OBSERVATION_KINDS]
+    + [("box", act) for act in ACTION_KINDS if act != "discrete"]
+    + [("dict", "box"), ("image", "multibinary")]
+)
+
+
+def make(algo: str, env, **kwargs):
+    kwargs = {"policy_kwargs": {"lstm_hidden_size": 8}, **kwargs}
+    common = dict(n_steps=6, batch_size=2, n_envs=2, seed=0, **kwargs)
+    if algo == "ald":
+        return ALD(
+            "LstmPolicy",
+            env,
+            learner_policy_kwargs=SMALL_GTRXL,
+            n_distill_workers=1,
+            distill_batch_size=2,
+            **common,
+        )
+    return VMPO("LstmPolicy", env, **common)
+
+
+def vec_env(obs: str, act: str, n: int = 2) -> DummyVecEnv:
+    return DummyVecEnv([lambda: Monitor(SpacesEnv(obs, act)) for _ in range(n)])
+
+
+@pytest.mark.parametrize("algo", ["ald", "vmpo"])
+@pytest.mark.parametrize(("obs", "act"), CASES)
+def test_learn_predict_save_load_evaluate(algo, obs, act, tmp_path):
+    model = make(algo, vec_env(obs, act))
+    model.learn(48)
+    assert model.num_timesteps >= 48 and model._n_updates > 0
+
+    raw = SpacesEnv(obs, act)  # unwrapped: channel-last images, as a user's own env gives them
+    single, _ = raw.reset(seed=1)
+    action, state = model.predict(single, deterministic=True)
+    assert isinstance(action, np.ndarray) and action.shape == raw.action_space.shape
+    assert raw.action_space.contains(np.asarray(action, raw.action_space.dtype))
+    assert all(isinstance(x, np.ndarray) for x in state)  # numpy states, as RecurrentPPO returns
+    batch = (
+        {k: np.stack([v, v]) for k, v in single.items()}
+        if isinstance(single, dict)
+        else np.stack([single] * 2)
+    )
+    actions, state = model.predict(batch, state=None, episode_start=np.ones(2), deterministic=True)
+    assert actions.shape == (2, *raw.action_space.shape)
+    # same observation, same fresh state, same action (to round-off: a batch of 2 is another kernel)
+    np.testing.assert_allclose(actions[0], action, rtol=1e-5, atol=1e-6)
+
+    model.save(tmp_path / "model")
+    loaded = type(model).load(tmp_path / "model")
+    np.testing.assert_allclose(loaded.predict(single, deterministic=True)[0], action, rtol=1e-5, atol=1e-6)
+    mean, _ = evaluate_policy(loaded, Monitor(raw), n_eval_episodes=2)
+    assert np.isfinite(mean)
+    model.close()
+
+
+@pytest.mark.parametrize(("obs", "act"), [("dict", "box"), ("image", "multidiscrete")])
+def test_actor_processes_carry_every_space(obs, act):
+    env = gym.make(SPACES_ID, obs=obs, act=act)
+    model = make("ald", env, actors="processes")
+    model.learn(48)
+    assert model.num_timesteps >= 48 and model._n_updates > 0
+    model.close()
+
+
+def test_dict_observations_travel_as_dicts_of_arrays():
+    model = make("ald", vec_env("dict", "discrete"))
+    _, callback = model._setup_learn(1000, None, True, "run", False)
+    rollout = model.collect_rollouts(model.env, callback, model.n_steps)
+    assert isinstance(rollout, TrajectoryBatch)
+    assert set(rollout.observations) == {"image", "cue", "vec"}
+    assert rollout.observations["image"].shape == (7, 2, 3, 36, 36)  # transposed by SB3, steps T + 1
+    assert rollout.observations["image"].dtype == th.uint8  # images stay uint8 in the buffers
+    model._prepare(rollout)
+    sample = model.replay.sample(3)
+    assert set(sample.observations) == {"image", "cue", "vec"} and sample.observations["vec"].shape == (
+        6,
+        3,
+        3,
+    )
+
+
+def test_images_are_scaled_as_sb3_scales_them():
+    space = observation_space("image")
+    policy = LstmPolicy(space, action_space("discrete"), lambda _: 1e-3)
+    image = th.full((1, 1, 7, 7, 3), 255, dtype=th.uint8)
+    features = policy._features(image, (1, 1))
+    assert features.max().item() == 1.0  # divided by 255, on the lean path too
+    cnn = CnnLstmPolicy(
+        gym.spaces.Box(0, 255, (3, 36, 36), np.uint8), action_space("discrete"), lambda _: 1e-3
+    )
+    assert type(cnn.features_extractor).__name__ == "NatureCNN"
+
+
+def test_predict_lean_path_equals_the_general_path():
+    policy = LstmPolicy(observation_space("box"), action_space("discrete"), lambda _: 1e-3)
+    observations = np.random.default_rng(0).uniform(-1, 1, (6, 3)).astype(np.float32)
+    starts = [True, False, False, True, False, False]
+
+    def run() -> list:
+        state, out = None, []
+        for obs, start in zip(observations, starts, strict=True):
+            action, state = policy.predict(obs, state, np.array([start]), deterministic=True)
+            out.append((action, state))
+        return out
+
+    lean = run()
+    policy._flat_box = False  # through obs_to_tensor and SB3's extractor instead
+    for (a1, s1), (a2, s2) in zip(lean, run(), strict=True):
+        assert a1.shape == a2.shape == () and a1 == a2  # one observation: a 0-d array, as SB3
+        for x1, x2 in zip(s1, s2, strict=True):
+            np.testing.assert_allclose(x1, x2, rtol=1e-6, atol=1e-7)
+
+
+def test_predict_refuses_the_gym_reset_tuple_with_a_clear_message():
+    model = make("vmpo", vec_env("box", "discrete"))
+    env = SpacesEnv("box", "discrete")
+    with pytest.raises(ValueError, match="Gym API"):
+        model.predict(env.reset(seed=0))
+
+
+@pytest.mark.parametrize("algo", [ALD, VMPO])
+def test_a_tuple_observation_space_is_refused_at_construction(algo):
+    class TupleObs(gym.ObservationWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.observation_space = gym.spaces.Tuple([gym.spaces.Discrete(2), gym.spaces.Discrete(3)])
+
+    with pytest.raises(ValueError, match=rf"{algo.__name__} supports .*observation spaces, got Tuple"):
+        algo("LstmPolicy", TupleObs(SpacesEnv()))
+
+
+def test_box_actions_are_clipped_when_stepping_and_stored_unclipped():
+    env = vec_env("box", "box")
+    model = make("vmpo", env, policy_kwargs={"lstm_hidden_size": 8, "log_std_init": 2.0})
+    _, callback = model._setup_learn(1000, None, True, "run", False)
+    rollout = model.collect_rollouts(model.env, callback, model.n_steps)  # SpacesEnv asserts the bounds
+    assert rollout.actions.abs().max() > 1.0  # std e^2: the stored actions leave the bounds
+
+
+def test_minigrid_memory_behind_img_obs_wrapper_when_installed():
+    pytest.importorskip("minigrid")
+    from minigrid.wrappers import ImgObsWrapper
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("MiniGrid-MemoryS7-v0", n_envs=2, wrapper_class=ImgObsWrapper, vec_env_cls=DummyVecEnv)
+    model = make("ald", env)
+    model.learn(48)
+    raw = ImgObsWrapper(gym.make("MiniGrid-MemoryS7-v0"))
+    mean, _ = evaluate_policy(model, Monitor(raw), n_eval_episodes=1)
+    assert np.isfinite(mean)
+
+
+def test_popgym_multidiscrete_observations_when_installed():
+    popgym = pytest.importorskip("popgym")
+    env = DummyVecEnv([lambda: Monitor(popgym.envs.count_recall.CountRecallEasy()) for _ in range(2)])
+    model = make("vmpo", env)
+    model.learn(48)
+    assert model._n_updates > 0
+
+
+def test_gaussian_policies_get_the_decoupled_trust_region():
+    model = make("vmpo", vec_env("box", "box"), async_learner=False, eps_alpha_mean=0.02, eps_alpha_cov=1e-4)
+    assert model.duals.alpha.shape == (2,)  # one multiplier for the mean, one for the covariance
+    assert model._trust_region_eps() == (0.02, 1e-4)
+    _, callback = model._setup_learn(1000, None, True, "run", False)
+    rollout = model._prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+    stats = model._learner_loss(rollout)[2]
+    assert {"train/kl_mean", "train/kl_cov", "train/alpha_mean", "train/alpha_cov"} <= set(stats)
+    discrete = make("vmpo", vec_env("box", "discrete"))
+    assert discrete.duals.alpha.shape == () and discrete._trust_region_eps() == discrete.eps_alpha
+
+
+def test_a_cnn_actor_gets_a_cnn_learner_and_learns_on_channel_last_images():
+    big = gym.spaces.Box(0, 255, (36, 36, 3), np.uint8)
+
+    class BigImages(gym.ObservationWrapper):
+        def __init__(self, inner):
+            super().__init__(inner)
+            self.observation_space = big
+
+        def observation(self, observation):
+            return np.resize(observation, big.shape)
+
+    env = DummyVecEnv([lambda: Monitor(BigImages(SpacesEnv("image", "discrete"))) for _ in range(2)])
+    model = ALD("CnnLstmPolicy", env, n_steps=6, batch_size=2, seed=0, learner_policy_kwargs=SMALL_GTRXL)
+    assert type(model.policy.features_extractor).__name__ == "NatureCNN"
+    assert type(model.learner.features_extractor).__name__ == "NatureCNN"
+    model.learn(24)
+    action, _ = model.predict(big.sample())  # channel-last, as the env gives it
+    assert action.shape == ()
