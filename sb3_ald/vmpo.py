@@ -104,7 +104,11 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
     :param n_envs: envs to build when ``env`` is an id (the paper's N_A); with an actor pool, the
         number of actors (a VecEnv of several envs as ``env``, as rl-zoo3 passes, gives its count).
     :param vec_env_cls: VecEnv class for an env id.
-    :param target_update_interval: K_L, learner updates between refreshes of the target (acting) copy.
+    :param target_update_interval: K_L, learner updates (gradient steps) between refreshes of the target
+        (acting) copy.
+    :param n_epochs: gradient steps on each batch (1 in the paper, whose budgets are billions of env
+        steps). Small budgets need more: V-MPO's trust region to the target network, whose logits the
+        batch carries, keeps the reused batch from pulling the policy too far, as PPO's clipping does.
     :param use_vtrace: correct the returns for the acting copy's lag with V-trace (rho_bar = c_bar = 1):
         rho = pi_target / pi_behaviour, with pi_target the target network's policy, computed in a runner
         pass over each rollout (which also bootstraps time limits with the target network's values);
@@ -147,6 +151,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         n_envs: int = 30,
         vec_env_cls: type[VecEnv] | None = None,
         target_update_interval: int = 10,
+        n_epochs: int = 1,
         use_vtrace: bool = True,
         initial_eta: float = 1.0,
         initial_alpha: float = 1.0,
@@ -178,6 +183,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             ("batch_size", batch_size),
             ("n_envs", n_envs),
             ("target_update_interval", target_update_interval),
+            ("n_epochs", n_epochs),
             ("queue_size", queue_size),
         ):
             if not isinstance(value, (int, np.integer)) or value < 1:
@@ -246,6 +252,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         )
         self.batch_size = batch_size
         self.target_update_interval = target_update_interval
+        self.n_epochs = n_epochs
         self.use_vtrace = use_vtrace
         self.initial_eta = initial_eta
         self.initial_alpha = initial_alpha
@@ -747,6 +754,11 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         return loss, returns.vs, stats
 
     def _learner_update(self, batch: TrajectoryBatch) -> None:
+        """``n_epochs`` gradient steps on the batch; PopArt's statistics take its targets once."""
+        for epoch in range(self.n_epochs):
+            self._learner_step(batch, update_statistics=epoch == 0)
+
+    def _learner_step(self, batch: TrajectoryBatch, update_statistics: bool = True) -> None:
         """One Adam step of the model and the duals, PopArt's statistics, and the target refresh."""
         model = self.learner_model
         lr = self.lr_schedule(self._current_progress_remaining)
@@ -764,7 +776,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         with self._params_lock:
             model.optimizer.step()
             self.dual_optimizer.step()
-            model.value_net.update(value_targets)
+            if update_statistics:
+                model.value_net.update(value_targets)
             self._n_updates += 1
         stats.update(
             {

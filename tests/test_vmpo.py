@@ -55,6 +55,18 @@ def test_learn_returns_self_and_updates_the_model(policy, async_learner):
     assert actions.shape == (4,)
 
 
+def test_n_epochs_takes_that_many_steps_on_each_batch_and_popart_sees_it_once():
+    one, three = make_model(async_learner=False), make_model(async_learner=False, n_epochs=3)
+    _, callback = one._setup_learn(1000, None, True, "run", False)
+    rollout = one._prepare(one.collect_rollouts(one.env, callback, one.n_steps))
+    one._learner_update(rollout)
+    three._learner_update(rollout)
+    assert (one._n_updates, three._n_updates) == (1, 3)
+    assert one.policy.value_net.count == three.policy.value_net.count == 1
+    th.testing.assert_close(one.policy.value_net.mu, three.policy.value_net.mu)
+    assert not th.equal(flat_params(one), flat_params(three))  # two more steps on the same batch
+
+
 def test_synchronous_learning_is_deterministic():
     params = []
     for _ in range(2):
@@ -215,6 +227,8 @@ def test_env_id_builds_subprocess_envs_and_close_stops_them():
         ({"gamma": 1.5}, "gamma"),
         ({"initial_eta": 0.0}, "initial_eta"),
         ({"target_update_interval": 0}, "target_update_interval"),
+        ({"n_epochs": 0}, "n_epochs"),
+        ({"eps_alpha_cov": 0.0}, "eps_alpha_cov"),
     ],
 )
 def test_bad_arguments_fail_before_anything_starts(kwargs, name):

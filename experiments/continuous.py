@@ -1,0 +1,239 @@
+"""Continuous actions with memory: VMPO-LSTM and ALD beside RecurrentPPO and a random policy.
+
+    python experiments/continuous.py --env PendulumNoVel-v1 --steps 200000 --seeds 1
+
+rl-zoo3's ``PendulumNoVel-v1`` is Pendulum without its angular velocity, so the policy must infer
+it from consecutive angles. Each method trains for ``--steps`` env steps (one after the other, one
+torch thread), and is then evaluated for 20 deterministic episodes. Writes to
+``experiments/results/continuous/<env>/``: one CSV per run (env steps, wall seconds, mean return of
+the last 20 training episodes), ``summary.json`` (final training return and deterministic eval,
+mean and std over seeds, wall seconds, the machine and date) and ``curves.png``.
+
+Our methods use a Gaussian policy (state-independent log std) and V-MPO's decoupled trust region;
+RecurrentPPO runs rl-zoo3's tuned ``ppo_lstm.yml`` entry for the env (VecNormalize included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+import time
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import rl_zoo3.import_envs  # noqa: F401  (registers the NoVel envs)
+
+from envs.bench import machine
+from sb3_ald import ALD, VMPO
+
+RESULTS = Path(__file__).resolve().parent / "results" / "continuous"
+N_ENVS = 8
+# Small-budget settings: 4 gradient steps per batch, and wider trust regions than V-MPO's paper
+OURS = dict(
+    n_steps=20,
+    batch_size=16,
+    gamma=0.9,
+    learning_rate=1e-3,
+    n_epochs=4,
+    eps_alpha_mean=0.05,
+    eps_alpha_cov=5e-4,
+    n_envs=N_ENVS,
+    vec_env_cls=DummyVecEnv,
+)
+LEARNER = dict(d_model=64, n_layers=2, n_heads=4, head_dim=16, mem_len=32)
+
+
+class Curve(BaseCallback):
+    """(env steps, wall seconds, mean return of the last 20 episodes) after each rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[int, float, float]] = []
+        self._returns: list[float] = []
+        self._began = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            if "episode" in info:
+                self._returns.append(float(info["episode"]["r"]))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._returns:
+            recent = self._returns[-20:]
+            self.rows.append((self.num_timesteps, time.perf_counter() - self._began, float(np.mean(recent))))
+
+
+def build(method: str, env_id: str, seed: int) -> Any:
+    if method == "vmpo-lstm":
+        return VMPO("LstmPolicy", env_id, policy_kwargs={"lstm_hidden_size": 64}, seed=seed, **OURS)
+    if method == "ald":
+        return ALD(
+            "LstmPolicy",
+            env_id,
+            policy_kwargs={"lstm_hidden_size": 64},
+            learner_policy_kwargs=LEARNER,
+            n_distill_workers=1,
+            target_dprl=2.0,
+            seed=seed,
+            **OURS,
+        )
+    if method == "recurrent-ppo":
+        from sb3_contrib import RecurrentPPO
+        from torch import nn
+
+        env = VecNormalize(make_vec_env(env_id, n_envs=4, seed=seed))
+        return RecurrentPPO(
+            "MlpLstmPolicy",
+            env,
+            n_steps=1024,
+            gae_lambda=0.95,
+            gamma=0.9,
+            n_epochs=10,
+            ent_coef=0.0,
+            learning_rate=1e-3,
+            clip_range=0.2,
+            use_sde=True,
+            sde_sample_freq=4,
+            policy_kwargs=dict(
+                ortho_init=False,
+                activation_fn=nn.ReLU,
+                lstm_hidden_size=64,
+                enable_critic_lstm=True,
+                net_arch=dict(pi=[64], vf=[64]),
+            ),
+            seed=seed,
+            device="cpu",
+        )
+    raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+
+
+METHODS = ("random", "vmpo-lstm", "ald", "recurrent-ppo")
+
+
+def random_returns(env_id: str, episodes: int, seed: int) -> list[float]:
+    env = gym.make(env_id)
+    env.action_space.seed(seed)
+    returns = []
+    for episode in range(episodes):
+        env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    return returns
+
+
+def evaluate(model: Any, env_id: str, seed: int) -> list[float]:
+    env = make_vec_env(env_id, n_envs=1, seed=10_000 + seed)
+    if isinstance(model.get_env(), VecNormalize):  # the statistics the model trained with, frozen
+        env = VecNormalize(env, training=False, norm_reward=False)
+        env.obs_rms = model.get_env().obs_rms
+    returns, _ = evaluate_policy(
+        model, env, n_eval_episodes=20, deterministic=True, return_episode_rewards=True
+    )
+    return [float(r) for r in returns]
+
+
+def run(method: str, env_id: str, steps: int, seed: int, out: Path) -> dict[str, Any]:
+    th.manual_seed(seed)
+    if method == "random":
+        returns = random_returns(env_id, 20, seed)
+        return {"final_train_return": float(np.mean(returns)), "eval": returns, "seconds": 0.0}
+    model, curve = build(method, env_id, seed), Curve()
+    began = time.perf_counter()
+    model.learn(steps, callback=curve)
+    seconds = time.perf_counter() - began
+    with open(out / f"{method}_seed{seed}.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["env_steps", "seconds", "mean_return_last_20"])
+        writer.writerows(curve.rows)
+    result = {
+        "final_train_return": curve.rows[-1][2] if curve.rows else float("nan"),
+        "eval": evaluate(model, env_id, seed),
+        "seconds": seconds,
+    }
+    if hasattr(model, "close"):
+        model.close()
+    return result
+
+
+def plot(out: Path, methods: list[str], seeds: int, random_mean: float) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed (pip install -e '.[plots]'): no figure")
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method in methods:
+        for seed in range(seeds):
+            path = out / f"{method}_seed{seed}.csv"
+            if not path.exists():
+                continue
+            rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            ax.plot(rows[:, 0], rows[:, 2], label=method if seed == 0 else None, alpha=0.8)
+    ax.axhline(random_mean, color="grey", linestyle="--", label="random policy")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean return, last 20 training episodes")
+    ax.set_title(out.name)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=120)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--env", default="PendulumNoVel-v1")
+    parser.add_argument("--steps", type=int, default=200_000)
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    out = args.out or RESULTS / args.env
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {
+        "command": "python experiments/continuous.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "env": args.env,
+        "env_steps": args.steps,
+        "machine": machine(),
+        "date": date.today().isoformat(),
+        "methods": {},
+    }
+    for method in args.methods:
+        results = [run(method, args.env, args.steps, seed, out) for seed in range(args.seeds)]
+        evals = [statistics.mean(r["eval"]) for r in results]
+        summary["methods"][method] = {
+            "final_train_return_mean": statistics.mean(r["final_train_return"] for r in results),
+            "eval_return_mean": statistics.mean(evals),
+            "eval_return_std_over_seeds": statistics.pstdev(evals),
+            "seconds_median": statistics.median(r["seconds"] for r in results),
+            "per_seed": results,
+        }
+        print(method, json.dumps({k: v for k, v in summary["methods"][method].items() if k != "per_seed"}))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    random_mean = summary["methods"].get("random", {}).get("eval_return_mean", float("nan"))
+    plot(out, [m for m in args.methods if m != "random"], args.seeds, random_mean)
+
+
+if __name__ == "__main__":
+    main()
