@@ -20,6 +20,7 @@ from helpers import (
     DEADLINE_S,
     FAILING_ID,
     RECALL_ID,
+    SPACES_ID,
     Interrupt,
     StopAtSuccess,
     VersionCheck,
@@ -516,6 +517,13 @@ def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog)
     for handle in kill.handles:  # the pool's actors at the time of the kill, and their replacement
         with pytest.raises(ray_cluster.exceptions.RayActorError):
             ray_cluster.get(handle.__ray_ready__.remote(), timeout=30)
+    assert worker_threads() == []
+
+
+def test_ray_actors_carry_dict_observations_and_gaussian_actions(ray_cluster):
+    model = make_ald(env=gym.make(SPACES_ID, obs="dict", act="box"), actors="ray")
+    model.learn(48)
+    assert model.num_timesteps >= 48 and model._n_updates > 0
     assert worker_threads() == []
 
 
