@@ -208,3 +208,23 @@ def test_a_cnn_actor_gets_a_cnn_learner_and_learns_on_channel_last_images():
     model.learn(24)
     action, _ = model.predict(big.sample())  # channel-last, as the env gives it
     assert action.shape == ()
+
+
+def test_a_state_dependent_log_std_comes_from_the_head():
+    space = action_space("box")
+    fixed = LstmPolicy(observation_space("box"), space, lambda _: 1e-3, log_std_init=-1.0)
+    per_state = LstmPolicy(
+        observation_space("box"), space, lambda _: 1e-3, log_std_init=-1.0, state_dependent_std=True
+    )
+    assert fixed.action_net.out_features == 2 and fixed.log_std.shape == (2,)
+    assert per_state.action_net.out_features == 4 and per_state.log_std is None
+    obs = th.randn(5, 3)
+    for policy in (fixed, per_state):
+        logits, _ = policy.act(obs, None, policy.initial_state(5))
+        assert logits.shape == (5, 4)
+    th.testing.assert_close(fixed.act(obs, None, fixed.initial_state(5))[0][:, 2:], th.full((5, 2), -1.0))
+    model = make(
+        "vmpo", vec_env("box", "box"), policy_kwargs={"lstm_hidden_size": 8, "state_dependent_std": True}
+    )
+    model.learn(24)
+    assert model._n_updates > 0
