@@ -76,3 +76,22 @@ MetaFetch-4-v0:
   target_dprl: 10.0
   actor_update_interval: 10
   distill_value_coef: 0.1
+
+# Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
+# T_U 20, batches of 16 trajectories, 10 gradient steps on each (n_epochs), lr 1e-3; LSTM 64 actor and a
+# small GTrXL learner (d 64, 2 layers), one distill thread at DpRL 2.
+default:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 16
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 2.0

@@ -52,3 +52,17 @@ MetaFetch-4-v0:
   gamma: 0.99
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 128}
+
+# Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
+# T_U 20, batches of 16 trajectories, 10 gradient steps on each (n_epochs), lr 1e-3, LSTM 64.
+default:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 16
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}

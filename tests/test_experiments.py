@@ -26,6 +26,7 @@ def entries():
     for name in FILES:
         for preset in ("", "_cpu"):
             config = yaml.safe_load((EXPERIMENTS / f"{name}{preset}.yml").read_text())
+            config.pop("default", None)  # the fallback for other envs (below)
             assert set(config) == set(envs.ENV_IDS), f"{name}{preset}.yml must cover every env"
             for env_id, hyperparams in config.items():
                 yield pytest.param(name, preset, env_id, hyperparams, id=f"{name}{preset}-{env_id}")
@@ -53,6 +54,15 @@ def test_entry_builds_its_model(name, preset, env_id, hyperparams):
     if name == "ald":
         assert model.n_distill_workers == (8 if paper else 1)
         assert model.distill_policy_coef == 1.0 and model.distill_value_coef in (0.0, 0.1, 1.0)
+
+
+@pytest.mark.parametrize("name", ["ald", "ald_cpu", "vmpo", "vmpo_cpu"])
+def test_the_default_entry_builds_a_small_budget_model_for_any_env(name):
+    hyperparams = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())["default"]
+    kwargs = {k: v for k, v in hyperparams.items() if k not in NOT_ALGORITHM_ARGS}
+    algo_class = ALD if name.startswith("ald") else VMPO
+    model = algo_class(env=make_vec_env("CartPole-v1", n_envs=1, vec_env_cls=DummyVecEnv), **kwargs)
+    assert model.actors == "vecenv" and model.n_epochs == 10 and model.batch_size == 16
 
 
 def test_each_file_says_which_preset_it_is():

@@ -109,3 +109,10 @@ def test_train_runs_on_actor_processes_with_frequencies_in_env_steps(tmp_path):
     run = tmp_path / "ald" / "IMaze-9-v0_1"
     assert (run / "IMaze-9-v0.zip").is_file()
     assert list(np.load(run / "evaluations.npz")["timesteps"]) == [1000, 2000, 3000]
+
+
+@pytest.mark.parametrize("algo", ["ald", "vmpo"])
+def test_train_falls_back_to_the_default_entry_for_any_env(algo, tmp_path):
+    out = zoo("train", "--algo", algo, "--env", "CartPole-v1", "-n", "400", "-f", str(tmp_path), cwd=tmp_path)
+    assert "Using 'default' hyperparameters" in out
+    assert (tmp_path / algo / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
