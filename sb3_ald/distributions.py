@@ -104,11 +104,10 @@ def _gumbel_argmax(logits: th.Tensor, deterministic: bool) -> th.Tensor:
 
 
 @dataclass(frozen=True)
-class Categorical(ActionDistribution):
-    """Discrete(n): P = n logits, long actions of shape ``()``."""
+class _OneParamPerUnit(ActionDistribution):
+    """A distribution of size ``n`` with one parameter (logit) per unit: P = n."""
 
     n: int
-    action_dtype: ClassVar[th.dtype] = th.long
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "n", _positive_int("n", self.n))
@@ -116,6 +115,13 @@ class Categorical(ActionDistribution):
     @property
     def n_params(self) -> int:
         return self.n
+
+
+@dataclass(frozen=True)
+class Categorical(_OneParamPerUnit):
+    """Discrete(n): P = n logits, long actions of shape ``()``."""
+
+    action_dtype: ClassVar[th.dtype] = th.long
 
     @property
     def action_shape(self) -> tuple[int, ...]:
@@ -185,18 +191,10 @@ class MultiCategorical(ActionDistribution):
 
 
 @dataclass(frozen=True)
-class Bernoulli(ActionDistribution):
+class Bernoulli(_OneParamPerUnit):
     """MultiBinary(n): n independent Bernoulli logits; float 0/1 actions ``[..., n]``."""
 
-    n: int
     action_dtype: ClassVar[th.dtype] = th.float32
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "n", _positive_int("n", self.n))
-
-    @property
-    def n_params(self) -> int:
-        return self.n
 
     @property
     def action_shape(self) -> tuple[int, ...]:
