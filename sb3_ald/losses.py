@@ -270,7 +270,9 @@ def vmpo_loss(
         eta * eps_eta + max_adv + eta * (th.logsumexp((top_adv - max_adv) / eta, dim=0) - math.log(n_top))
     )
 
-    kl = dist.trust_region_kls(target_logits[valid], logits[valid]).mean(dim=0)  # [K]
+    if mask is not None:  # masked rows may hold anything: keep them out of the graph
+        target_logits, logits = target_logits[valid], logits[valid]
+    kl = dist.trust_region_kls(target_logits, logits).mean(dim=0)  # [K]
     eps = kl.new_tensor(eps_alphas)
     if alpha_param.dim() == 0:
         kl, eps = kl[0], eps[0]
