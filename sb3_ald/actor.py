@@ -23,6 +23,7 @@ from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.distributions import env_actions
 from sb3_ald.observations import (
     Obs,
     assign_obs,
@@ -107,7 +108,6 @@ class ActorLoop:
         self.policy.optimizer = None  # type: ignore[assignment]
         # SB3 transposes channel-last images for the policy (VecTransposeImage); the actor does it here
         self._to_policy = transposer(self.env.observation_space, self.spec.observation_space)
-        self._clip = self.spec.action_space if isinstance(self.spec.action_space, spaces.Box) else None
         self._obs = self._policy_obs(self.env.reset(seed=self.seed)[0])
         self._start = True
         self._state = self.policy.initial_acting_state(1)
@@ -146,9 +146,7 @@ class ActorLoop:
                 obs = map_obs(th.as_tensor, index_obs(obs_buf, slice(t, t + 1)))
                 logits, state = policy.act(obs, th.ones(1) if self._start else None, state)
                 action = dist.sample(logits)[0].numpy()
-                env_action = (
-                    action if self._clip is None else np.clip(action, self._clip.low, self._clip.high)
-                )
+                env_action = env_actions(self.spec.action_space, action)
                 obs, reward, terminated, truncated, info = env.step(
                     env_action.item() if action.ndim == 0 else env_action
                 )

@@ -292,6 +292,14 @@ class DiagGaussian(ActionDistribution):
         return th.stack([mean_kl, cov_kl], dim=-1)
 
 
+def env_actions(action_space: spaces.Space, actions: np.ndarray) -> np.ndarray:
+    """What the env is stepped with: Box actions clipped to the bounds, as SB3 does (the unclipped
+    action is what buffers store and losses score); other spaces' actions as they are."""
+    if isinstance(action_space, spaces.Box):
+        return np.clip(actions, action_space.low, action_space.high)
+    return actions
+
+
 SUPPORTED = "sb3-ald supports Discrete, MultiDiscrete, MultiBinary and Box (1-D) action spaces"
 
 

@@ -38,7 +38,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_ald.distributions import ActionDistribution, DiagGaussian, make_distribution
+from sb3_ald.distributions import ActionDistribution, DiagGaussian, env_actions, make_distribution
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
 from sb3_ald.observations import check_observation_space, map_obs, obs_batch_size
 from sb3_ald.popart import PopArt
@@ -312,9 +312,9 @@ class RecurrentSequencePolicy(BasePolicy):
             if episode_start is not None and np.any(episode_start):
                 starts = th.as_tensor(np.asarray(episode_start, dtype=np.float32).reshape(n)).to(device)
             logits, state = self.act(obs, starts, state)
-            actions = self.action_dist.sample(logits, deterministic).cpu().numpy()
-        if isinstance(self.action_space, spaces.Box):
-            actions = np.clip(actions, self.action_space.low, self.action_space.high)
+            actions = env_actions(
+                self.action_space, self.action_dist.sample(logits, deterministic).cpu().numpy()
+            )
         if not vectorized:
             actions = actions.squeeze(axis=0)  # a 0-d array for Discrete, as SB3 returns
         return actions, map_state(state, lambda x: x.cpu().numpy())

@@ -39,7 +39,7 @@ from torch import nn
 from sb3_ald.actor import Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.distributions import make_distribution
+from sb3_ald.distributions import env_actions, make_distribution
 from sb3_ald.learner import Learner
 from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
@@ -544,7 +544,9 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                 logits[t], state = policy.act(index_obs(observations, t), starts, state)
                 actions[t] = dist.sample(logits[t])
             try:
-                new_obs, rewards, dones, infos = env.step(self._env_actions(actions[t]))
+                new_obs, rewards, dones, infos = env.step(
+                    env_actions(self.action_space, actions[t].cpu().numpy())
+                )
             except _ENV_DIED as error:
                 _close_env(env)
                 raise RuntimeError(f"an environment subprocess died: {error!r}") from error
@@ -606,14 +608,6 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
                 obs_as_tensor(index_obs(final_observations, idx), self.device), index_state(state, idx)
             ).cpu()
         return values
-
-    def _env_actions(self, actions: th.Tensor) -> np.ndarray:
-        """What the envs get: Box actions clipped to the bounds, as SB3 does (the unclipped action is
-        what is stored and scored)."""
-        actions = actions.cpu().numpy()
-        if isinstance(self.action_space, spaces.Box):
-            return np.clip(actions, self.action_space.low, self.action_space.high)
-        return actions
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
