@@ -30,9 +30,9 @@ from sb3_ald.observations import (
     index_obs,
     map_obs,
     numpy_obs_zeros,
+    obs_as_tensor,
     stack_obs,
     transposer,
-    zip_obs,
 )
 from sb3_ald.policies import RecurrentSequencePolicy, cat_states, numpy_state, torch_state
 
@@ -157,9 +157,11 @@ class ActorLoop:
                 terminations[t], truncations[t] = terminated, truncated and not terminated
                 self._start = terminated or truncated
                 if self._start:
-                    info = {**info, "terminal_observation": obs, "TimeLimit.truncated": truncations[t]}
+                    # as a VecEnv under SB3's VecTransposeImage gives it: in the policy's layout
+                    terminal = self._policy_obs(obs)
+                    info = {**info, "terminal_observation": terminal, "TimeLimit.truncated": truncations[t]}
                     if truncations[t]:
-                        final = map_obs(lambda x: th.as_tensor(np.asarray(x)[None]), self._policy_obs(obs))
+                        final = map_obs(lambda x: th.as_tensor(np.asarray(x)[None]), terminal)
                         truncation_values[t] = policy.terminal_values(final, state).item()
                     obs, _ = env.reset()
                 infos.append(info)
@@ -204,18 +206,15 @@ def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> Traje
         return th.as_tensor(array, dtype=dtype, device=device)
 
     return TrajectoryBatch(
-        observations=map_obs(
-            lambda x: th.as_tensor(x, device=device), stack_obs([t.observations for t in trajectories], 1)
-        ),
+        observations=obs_as_tensor(stack_obs([t.observations for t in trajectories], 1), device),
         episode_starts=stack("episode_starts"),
         actions=stack("actions"),
         rewards=stack("rewards"),
         terminations=stack("terminations"),
         truncations=stack("truncations"),
         truncation_values=stack("truncation_values"),
-        final_observations=map_obs(
-            lambda x: th.as_tensor(x, device=device),
-            stack_obs([_final_observations(t) for t in trajectories], 1),
+        final_observations=obs_as_tensor(
+            stack_obs([_final_observations(t) for t in trajectories], 1), device
         ),
         behaviour_logits=stack("behaviour_logits"),
         initial_state=cat_states([torch_state(t.initial_state, device) for t in trajectories]),
@@ -224,19 +223,8 @@ def trajectory_batch(trajectories: list[Trajectory], device: th.device) -> Traje
 
 
 def _final_observations(trajectory: Trajectory) -> Obs:
-    """[T, *obs]: the final observation where a time limit cut the episode, zeros elsewhere.
-
-    The infos carry the env's own final observation; the trajectory's are the policy's (transposed
-    images), so the shape of the latter decides.
-    """
+    """[T, *obs]: the final observation where a time limit cut the episode, zeros elsewhere."""
     final = map_obs(lambda x: np.zeros_like(x[:-1]), trajectory.observations)
     for t in np.flatnonzero(trajectory.truncations):
-        step = index_obs(trajectory.observations, t)
-        terminal = trajectory.infos[t]["terminal_observation"]
-        assign_obs(final, t, zip_obs(_as_shape, terminal, step))
+        assign_obs(final, t, trajectory.infos[t]["terminal_observation"])
     return final
-
-
-def _as_shape(observation: np.ndarray, like: np.ndarray) -> np.ndarray:
-    observation = np.asarray(observation)
-    return observation if observation.shape == like.shape else np.moveaxis(observation, -1, -3)

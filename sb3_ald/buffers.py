@@ -8,7 +8,7 @@ from typing import Any, NamedTuple
 
 import torch as th
 
-from sb3_ald.observations import Obs, cat_obs, map_obs
+from sb3_ald.observations import Obs, assign_obs, cat_obs, map_obs
 from sb3_ald.policies import assign_state, cat_states, index_state
 
 # Fields indexed [T(+1), B, ...] (batch on axis 1), and those indexed [B] (axis 0).
@@ -177,7 +177,7 @@ class ReplayBuffer:
             for stored, new in zip(
                 self._storage[:2] + self._storage[3:], fields[:2] + fields[3:], strict=True
             ):
-                _assign_columns(stored, slots, new)
+                assign_obs(stored, (slice(None), slots), new)
             assign_state(self._storage.initial_state, slots, fields.initial_state)
             self._next = (self._next + n) % self.capacity
             self._count = min(self._count + n, self.capacity)
@@ -209,14 +209,6 @@ class ReplayBuffer:
                 return None
             index = th.randint(self._count, (n,), generator=self._generator)
             return _sample_fields(self._storage, index)
-
-
-def _assign_columns(stored: Obs, slots: th.Tensor, new: Obs) -> None:
-    if isinstance(stored, dict):
-        for key, value in stored.items():
-            value[:, slots] = new[key]
-    else:
-        stored[:, slots] = new
 
 
 def _sample_fields(sample: ReplaySample, index: th.Tensor) -> ReplaySample:

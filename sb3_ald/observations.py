@@ -15,6 +15,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space, is_image_space_channels_first
+from stable_baselines3.common.vec_env import VecTransposeImage
 
 Obs = Any  # an array or tensor, or a dict of them keyed as the Dict space
 SUPPORTED = "Box, Discrete, MultiDiscrete, MultiBinary and Dict (of those)"
@@ -44,7 +45,7 @@ def zip_obs(fn: Callable[..., Any], first: Obs, *others: Obs) -> Obs:
 
 
 def assign_obs(target: Obs, index: Any, value: Obs) -> None:
-    """``target[index] = value``, key by key for dict observations; numpy values go in as they are."""
+    """``target[index] = value``, key by key for dict observations (numpy values into tensors too)."""
     if isinstance(target, dict):
         for key, stored in target.items():
             stored[index] = _like(stored, value[key])
@@ -58,12 +59,20 @@ def index_obs(obs: Obs, index: Any) -> Obs:
 
 
 def _like(target: Any, value: Any) -> Any:
-    return th.as_tensor(np.asarray(value)) if isinstance(target, th.Tensor) else value
+    # tensors stay tensors (on their device); env observations (numpy, lists) become tensors
+    if isinstance(target, th.Tensor) and not isinstance(value, th.Tensor):
+        return th.as_tensor(np.asarray(value))
+    return value
+
+
+def leading_shape(obs: Obs, n: int) -> tuple[int, ...]:
+    """The first ``n`` dims of the observations (the same for every key of a dict)."""
+    first = next(iter(obs.values())) if isinstance(obs, dict) else obs
+    return tuple(first.shape[:n])
 
 
 def obs_batch_size(obs: Obs, dim: int = 0) -> int:
-    first = next(iter(obs.values())) if isinstance(obs, dict) else obs
-    return first.shape[dim]
+    return leading_shape(obs, dim + 1)[dim]
 
 
 def storage_dtype(space: spaces.Space) -> np.dtype:
@@ -106,8 +115,9 @@ def transposer(env_space: spaces.Space, policy_space: spaces.Space) -> Callable[
         moves = {key: _needs_transpose(sub, policy_space[key]) for key, sub in env_space.spaces.items()}
         if not any(moves.values()):
             return None
-        return lambda obs: {key: _channels_first(v) if moves[key] else v for key, v in obs.items()}
-    return _channels_first if _needs_transpose(env_space, policy_space) else None
+        transpose = VecTransposeImage.transpose_image
+        return lambda obs: {key: transpose(v) if moves[key] else v for key, v in obs.items()}
+    return VecTransposeImage.transpose_image if _needs_transpose(env_space, policy_space) else None
 
 
 def _needs_transpose(env_space: spaces.Space, policy_space: spaces.Space) -> bool:
@@ -116,7 +126,3 @@ def _needs_transpose(env_space: spaces.Space, policy_space: spaces.Space) -> boo
         and not is_image_space_channels_first(env_space)  # type: ignore[arg-type]
         and env_space.shape != policy_space.shape
     )
-
-
-def _channels_first(image: np.ndarray) -> np.ndarray:
-    return np.moveaxis(np.asarray(image), -1, -3)

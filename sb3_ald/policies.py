@@ -40,7 +40,7 @@ from torch import nn
 
 from sb3_ald.distributions import ActionDistribution, DiagGaussian, env_actions, make_distribution
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
-from sb3_ald.observations import check_observation_space, map_obs, obs_batch_size
+from sb3_ald.observations import check_observation_space, leading_shape, map_obs, obs_batch_size
 from sb3_ald.popart import PopArt
 
 LstmState = tuple[th.Tensor, th.Tensor]  # (h, c), each [1, B, hidden]
@@ -117,11 +117,6 @@ def map_state(state: Any, fn: Any) -> Any:
         mapped = [map_state(x, fn) for x in state]
         return type(state)(*mapped) if hasattr(state, "_fields") else tuple(mapped)
     return fn(state)
-
-
-def _leading(obs: Any, n: int) -> tuple[int, ...]:
-    first = next(iter(obs.values())) if isinstance(obs, dict) else obs
-    return tuple(first.shape[:n])
 
 
 def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
@@ -417,7 +412,7 @@ class LstmPolicy(RecurrentSequencePolicy):
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
         hidden, state = self.lstm_sequence(
-            self._features(obs, _leading(obs, 2)), episode_starts.float(), state
+            self._features(obs, leading_shape(obs, 2)), episode_starts.float(), state
         )
         return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
 
@@ -426,7 +421,7 @@ class LstmPolicy(RecurrentSequencePolicy):
     ) -> tuple[th.Tensor, LstmState]:
         if episode_starts is not None:
             state = _mask_lstm_state(state, episode_starts)
-        state = self._lstm_step(self._features(obs, _leading(obs, 1)), state)
+        state = self._lstm_step(self._features(obs, leading_shape(obs, 1)), state)
         return self._head(state[0][0]), state
 
 
@@ -485,7 +480,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     def forward_sequence(
         self, obs: th.Tensor, episode_starts: th.Tensor, state: GTrXLMemory
     ) -> SequenceOutput:
-        hidden, state = self.gtrxl(self._features(obs, _leading(obs, 2)), state, episode_starts)
+        hidden, state = self.gtrxl(self._features(obs, leading_shape(obs, 2)), state, episode_starts)
         return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
 
     def act(
@@ -543,7 +538,7 @@ class AsymmetricPolicy(LstmPolicy):
     def forward_sequence(
         self, obs: th.Tensor, episode_starts: th.Tensor, state: AsymmetricState
     ) -> SequenceOutput:
-        features = self._features(obs, _leading(obs, 2))
+        features = self._features(obs, leading_shape(obs, 2))
         hidden, lstm_state = self.lstm_sequence(features, episode_starts.float(), state.lstm)
         critic_hidden, critic_state = self.critic(features, state.critic, episode_starts)
         values = self.value_net(critic_hidden)
