@@ -545,31 +545,25 @@ class AsymmetricPolicy(LstmPolicy):
         return SequenceOutput(self._head(hidden), values, AsymmetricState(lstm_state, critic_state))
 
 
-class CnnLstmPolicy(LstmPolicy):
-    """:class:`LstmPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
+class _NatureCNNByDefault:
+    """Mixed in before a policy: SB3's ``NatureCNN`` becomes its default features extractor (images)."""
 
     def __init__(
         self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
-    ):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+    ) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)  # type: ignore[call-arg]
 
 
-class CnnGTrXLPolicy(GTrXLPolicy):
-    """:class:`GTrXLPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
-
-    def __init__(
-        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
-    ):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+class CnnLstmPolicy(_NatureCNNByDefault, LstmPolicy):
+    """:class:`LstmPolicy` with SB3's ``NatureCNN`` as its default features extractor."""
 
 
-class CnnAsymmetricPolicy(AsymmetricPolicy):
-    """:class:`AsymmetricPolicy` with SB3's ``NatureCNN`` as its default features extractor (images)."""
+class CnnGTrXLPolicy(_NatureCNNByDefault, GTrXLPolicy):
+    """:class:`GTrXLPolicy` with SB3's ``NatureCNN`` as its default features extractor."""
 
-    def __init__(
-        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any
-    ):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+class CnnAsymmetricPolicy(_NatureCNNByDefault, AsymmetricPolicy):
+    """:class:`AsymmetricPolicy` with SB3's ``NatureCNN`` as its default features extractor."""
 
 
 # The names SB3 users type: the Mlp and MultiInput ones are the policies themselves, whose default
