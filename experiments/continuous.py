@@ -62,19 +62,16 @@ class Curve(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
         self.rows: list[tuple[int, float, float]] = []
-        self._returns: list[float] = []
         self._began = time.perf_counter()
 
     def _on_step(self) -> bool:
-        for info in self.locals.get("infos", []):
-            if "episode" in info:
-                self._returns.append(float(info["episode"]["r"]))
         return True
 
     def _on_rollout_end(self) -> None:
-        if self._returns:
-            recent = self._returns[-20:]
-            self.rows.append((self.num_timesteps, time.perf_counter() - self._began, float(np.mean(recent))))
+        episodes = list(self.model.ep_info_buffer)[-20:]  # SB3 keeps the last episodes' Monitor infos
+        if episodes:
+            mean = float(np.mean([e["r"] for e in episodes]))
+            self.rows.append((self.num_timesteps, time.perf_counter() - self._began, mean))
 
 
 def build(method: str, env_id: str, seed: int) -> Any:
