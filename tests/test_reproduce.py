@@ -3,6 +3,7 @@
 import csv
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import torch as th
@@ -13,6 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def load_reproduce():
     spec = importlib.util.spec_from_file_location("reproduce", ROOT / "experiments" / "reproduce.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -51,3 +53,47 @@ def test_reproduce_on_actor_processes_reports_the_pool_columns(tmp_path):
         assert 0 <= run["learner_idle"] <= 1 and 0 <= run["learner_paced"] <= 1
     table = (tmp_path / "table.md").read_text()
     assert "learner waits for distillation" in table and "GTrXL" in table
+
+
+def test_every_figure_runs_end_to_end_and_a_rerun_resumes(tmp_path, capsys):
+    reproduce = load_reproduce()
+    threads = th.get_num_threads()
+    tiny = ["--steps", "3000", "--seeds", "1", "--out", str(tmp_path)]
+    try:
+        reproduce.main(["--figure", "all", *tiny])
+        first = capsys.readouterr().out
+        stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*_seed0.csv")}
+        reproduce.main(["--figure", "all", *tiny])
+        second = capsys.readouterr().out
+        reproduce.main(["--figure", "4", *tiny, "--patience", "1"])
+        changed = capsys.readouterr().out
+    finally:
+        th.set_num_threads(threads)
+    for figure in ("4", "5", "6", "3"):
+        assert f"figure {figure}: " in first
+    imaze15 = tmp_path / "IMaze-15-v0"
+    for name in ("table", "value_distillation", "dprl", "hogwild"):
+        assert (imaze15 / f"{name}.md").exists()
+    for image in ("comparison", "seeds", "value_distillation", "dprl_seeds", "hogwild"):
+        assert (imaze15 / f"{image}.png").stat().st_size > 0
+    # A setting equal to the file's (alpha_V 0.1, DpRL 2; N_D 1 at DpRL 5) is the run it equals.
+    runs = {p.stem for p in imaze15.glob("*_seed0.json")}
+    assert runs == {
+        *(f"{a}_seed0" for a in reproduce.ALGOS),
+        *(
+            f"ald-{s}_seed0"
+            for s in ("value0", "value1", "dprl1", "dprl5", "dprl10", "dprl5-nd2", "dprl5-nd4")
+        ),
+    }
+    hogwild = (imaze15 / "hogwild.md").read_text()
+    assert all(f"| N_D {n} |" in hogwild for n in (1, 2, 4))
+    budget = (tmp_path / "MetaFetch-4-v0" / "table.md").read_text()
+    assert "mean return at the end" in budget and "Asymm. AC" in budget
+    summary = json.loads((imaze15 / "summary.json").read_text())
+    assert len(summary["runs"]) == len(runs) and all(
+        r["config"]["env"] == "IMaze-15-v0" for r in summary["runs"]
+    )
+    # The rerun trains nothing; changed settings train again.
+    assert '"env_steps"' in first and '"env_steps"' not in second and "skipped" in second
+    assert all(stamps[p] == p.stat().st_mtime_ns for p in stamps if "IMaze-9" not in str(p))
+    assert "settings changed" in changed and '"env_steps"' in changed
