@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -26,6 +25,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_ald import ALD, VMPO
+from sb3_ald.external import ppo_lstm_settings
 
 try:
     from sb3_contrib import RecurrentPPO
@@ -66,23 +66,10 @@ def _preset(algo: str, env_id: str, preset: str | None) -> dict[str, Any]:
 
 
 def zoo_ppo_lstm(env_id: str) -> tuple[dict[str, Any], bool]:
-    """rl-zoo3's tuned RecurrentPPO entry for ``env_id`` (its installed ppo_lstm.yml) as constructor
-    arguments, and whether it normalises observations."""
-    import rl_zoo3
-    from torch import nn
-
-    with open(Path(rl_zoo3.__file__).parent / "hyperparams" / "ppo_lstm.yml") as file:
-        entry = dict(yaml.safe_load(file)[env_id])
-    normalize = bool(entry.pop("normalize", False))
-    for key in ("n_timesteps", "policy", "n_envs"):
-        entry.pop(key)
-    for key, value in list(entry.items()):
-        if isinstance(value, str) and value.startswith("lin_"):
-            start = float(value[4:])
-            entry[key] = lambda progress, start=start: progress * start
-    if isinstance(entry.get("policy_kwargs"), str):
-        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"dict": dict, "nn": nn})  # as rl-zoo3 does
-    return entry, normalize
+    """rl-zoo3's tuned RecurrentPPO entry for ``env_id`` as constructor arguments, and whether it
+    normalises observations."""
+    kwargs, normalize, _ = ppo_lstm_settings(env_id)
+    return kwargs, normalize is not None
 
 
 def run(

@@ -1,5 +1,7 @@
 """`python -m sb3_ald.bench {actor,learner,distill,envs,pool,all}`: the system's performance figures.
 
+(``startup``, ``soak`` and ``external`` are their own runs, not in ``all``.)
+
 - ``actor``: env steps per second of one actor at batch size 1 (one env, one torch thread,
   ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy, per
   runtime of the exported LSTM actor (:mod:`sb3_ald.runtime`) and for sb3-contrib's RecurrentPPO;
@@ -14,7 +16,9 @@
 - ``startup``: seconds to the first env step and PSS of the process tree when ALD builds its envs
   from an env id, per way of building them, each in a fresh interpreter (:mod:`sb3_ald.startup`);
 - ``soak``: ALD on ``--actors`` actor processes for ``--minutes`` while a random actor is killed every
-  ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.soak`; not in ``all``).
+  ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.soak`; not in ``all``);
+- ``external``: ALD, VMPO-LSTM and RecurrentPPO trained side by side on public memory benchmarks at one
+  env-step budget, ``--seeds`` each, evaluated deterministically (:mod:`sb3_ald.external`).
 
 Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
 (and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
@@ -308,7 +312,7 @@ def main(argv: list[str] | None = None) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
-        "what", choices=("actor", "learner", "distill", "envs", "pool", "soak", "startup", "all")
+        "what", choices=("actor", "learner", "distill", "envs", "pool", "soak", "startup", "external", "all")
     )
     parser.add_argument("--env", default="IMaze-9-v0")
     parser.add_argument("--seconds", type=float, default=2.0, help="wall time per candidate per round")
@@ -318,8 +322,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--actors", type=int, default=8, help="actors for pool")
     parser.add_argument("--minutes", type=float, default=10.0, help="soak duration")
     parser.add_argument("--kill-every", type=float, default=5.0, help="soak: seconds between actor kills")
-    parser.add_argument("--out", type=Path, help="write the figures as JSON here")
+    parser.add_argument("--out", type=Path, help="write the figures as JSON here (external: the folder)")
+    parser.add_argument("--envs", nargs="+", help="external: the benchmarks (default: all four)")
+    parser.add_argument("--methods", nargs="+", help="external: ald, vmpo-lstm, ppo_lstm (default: all)")
+    parser.add_argument("--seeds", type=int, default=3, help="external: seeds per method and env")
+    parser.add_argument("--steps", type=int, help="external: env steps per run (default: each env's budget)")
     args = parser.parse_args(argv)
+    if args.what == "external":
+        from sb3_ald.external import ENVS, bench_external
+
+        th.set_num_threads(1)
+        out = args.out or Path("experiments/results/external")
+        bench_external(args.envs or list(ENVS), args.seeds, args.steps, out, args.methods)
+        return
     if args.what == "soak":
         _report_soak(args)
         return

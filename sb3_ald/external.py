@@ -1,0 +1,267 @@
+"""Side by side on public memory benchmarks: ALD, VMPO-LSTM and sb3-contrib's RecurrentPPO at one budget.
+
+    python -m sb3_ald.bench external [--envs CartPoleNoVel-v1 ...] [--seeds 3] [--steps N] \\
+        [--out experiments/results/external]
+
+Each run trains one method on one env for the env's budget (``BUDGETS``, RecurrentPPO's rl-zoo3
+budget where it has one; ``--steps`` overrides), records its training curve (mean return of the last 100
+episodes after every rollout), then evaluates the deterministic policy for 20 episodes on an env
+seeded apart (with the training ``VecNormalize`` statistics, frozen). ALD and VMPO-LSTM take their CPU
+preset's entry for the env (else its ``default:``), as ``python -m sb3_ald.train`` would; RecurrentPPO
+takes rl-zoo3's tuned ``ppo_lstm`` entry, else that file's defaults. One JSON and one CSV per run
+under ``<out>/runs/``: a rerun skips the runs already there with the same settings. ``<out>/external.md``
+holds the table (mean +- std over seeds of the deterministic return, wall-clock) and ``<out>/<env>.png``
+the curves. Needs rl-zoo3 (``sb3-ald[zoo]``); popgym and MiniGrid (``sb3-ald[benchmarks]``) for theirs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import statistics
+import time
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs
+
+ENVS = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "popgym-RepeatPreviousEasy-v0", "MiniGrid-MemoryS7-v0")
+METHODS = {"ald": "ALD", "vmpo-lstm": "VMPO-LSTM", "ppo_lstm": "RecurrentPPO"}
+BUDGETS = {
+    "CartPoleNoVel-v1": 100_000,
+    "PendulumNoVel-v1": 100_000,
+    "popgym-RepeatPreviousEasy-v0": 100_000,
+    "MiniGrid-MemoryS7-v0": 500_000,
+}
+# What every method's envs need (a preset's own env_wrapper comes first): MiniGrid's observations are a
+# dict with a text mission; the image alone is the task.
+WRAPPERS = {"MiniGrid-MemoryS7-v0": "minigrid.wrappers.ImgObsWrapper"}
+
+
+def register_envs(env_id: str) -> None:
+    """Import what registers ``env_id``: rl-zoo3's NoVel envs, popgym's or MiniGrid's."""
+    import importlib
+
+    module = {"popgym": "popgym", "MiniGrid": "minigrid"}.get(env_id.split("-")[0], "rl_zoo3.import_envs")
+    extra = "zoo" if module.startswith("rl_zoo3") else "benchmarks"
+    try:
+        importlib.import_module(module)
+    except ImportError as error:
+        raise ImportError(f"{env_id} needs {module}: pip install 'sb3-ald[{extra}]'") from error
+
+
+def ppo_lstm_settings(env_id: str) -> tuple[dict[str, Any], dict[str, Any] | None, int]:
+    """rl-zoo3's ``ppo_lstm`` entry for ``env_id`` (else its ``default:``) as RecurrentPPO's arguments, its
+    VecNormalize arguments (rl-zoo3 normalises rewards too) and its n_envs."""
+    import rl_zoo3
+    from torch import nn
+
+    entries = yaml.safe_load((Path(rl_zoo3.__file__).parent / "hyperparams" / "ppo_lstm.yml").read_text())
+    entry = dict(entries.get(env_id, entries["default"]))
+    normalize = normalize_kwargs(entry)
+    n_envs = entry.pop("n_envs", 1)
+    for key in ("n_timesteps", "policy", "normalize"):
+        entry.pop(key, None)
+    for key, value in list(entry.items()):
+        if isinstance(value, str) and value.startswith("lin_"):  # rl-zoo3's linear schedules
+            entry[key] = lambda progress, start=float(value[4:]): progress * start
+    if isinstance(entry.get("policy_kwargs"), str):
+        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"dict": dict, "nn": nn})  # as rl-zoo3 does
+    return entry, normalize, n_envs
+
+
+class _Curve(BaseCallback):
+    """Mean return of the last 100 training episodes after every rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[int, float, float]] = []
+
+    def _on_training_start(self) -> None:
+        self.began = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        episodes = self.model.ep_info_buffer
+        if episodes:
+            wall = time.perf_counter() - self.began
+            self.rows.append((self.num_timesteps, wall, float(np.mean([e["r"] for e in episodes]))))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def settings(method: str, env_id: str) -> dict[str, Any]:
+    """What a method's run on an env is built from: the preset entry (or rl-zoo3's), its wrapper and
+    VecNormalize arguments; also the run's resumption key."""
+    if method == "ppo_lstm":
+        _, normalize, n_envs = ppo_lstm_settings(env_id)
+        entry: dict[str, Any] = {"rl-zoo3 ppo_lstm entry": env_id}
+    else:
+        entry = load_preset("ald" if method == "ald" else "vmpo", "cpu", env_id)
+        normalize, n_envs = normalize_kwargs(entry), entry.get("n_envs", 8)
+    wrapper = entry.get("env_wrapper", WRAPPERS.get(env_id))
+    config = {"method": method, "env": env_id, "entry": entry, "wrapper": wrapper, "normalize": normalize}
+    return json.loads(json.dumps({**config, "n_envs": n_envs}, default=str))
+
+
+def _envs(config: dict[str, Any], n_envs: int, seed: int) -> VecEnv:
+    wrapper = None
+    if config["wrapper"] is not None:
+        from rl_zoo3.utils import get_wrapper_class
+
+        wrapper = get_wrapper_class({"env_wrapper": config["wrapper"]})
+    return make_vec_env(
+        config["env"], n_envs=n_envs, seed=seed, wrapper_class=wrapper, vec_env_cls=DummyVecEnv
+    )
+
+
+def build(config: dict[str, Any], seed: int) -> Any:
+    """The model of a run: its envs (wrapped and normalised as the settings say) and the algorithm."""
+    env = _envs(config, config["n_envs"], seed)
+    if config["normalize"] is not None:
+        env = VecNormalize(env, **config["normalize"])
+    if config["method"] == "ppo_lstm":
+        from sb3_contrib import RecurrentPPO
+
+        kwargs, _, _ = ppo_lstm_settings(config["env"])
+        return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **kwargs)
+    from sb3_ald import ALD, VMPO
+
+    kwargs = constructor_kwargs(
+        load_preset("ald" if config["method"] == "ald" else "vmpo", "cpu", config["env"])
+    )
+    kwargs.pop("n_envs", None)
+    cls = ALD if config["method"] == "ald" else VMPO
+    return cls(env=env, seed=seed, async_learner=False, **kwargs)  # one seed, one result
+
+
+def _eval_env(model: Any, config: dict[str, Any], seed: int) -> VecEnv:
+    """One env seeded apart from training, with the training observation statistics, frozen."""
+    env = _envs(config, 1, seed + 1000)
+    train_env = model.get_env()
+    if isinstance(train_env, VecNormalize):
+        env = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
+        env.obs_rms = train_env.obs_rms
+    return env
+
+
+def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int = 20) -> dict[str, Any]:
+    """Train and evaluate one run, or read it back if it is on disk with the same settings."""
+    register_envs(env_id)
+    config = {**settings(method, env_id), "steps": steps}
+    stem = out / "runs" / f"{env_id}_{method}_seed{seed}"
+    if stem.with_suffix(".json").exists() and stem.with_suffix(".csv").exists():
+        record = json.loads(stem.with_suffix(".json").read_text())
+        if record["config"] == config:
+            print(f"  {env_id} {method} seed {seed}: done on {record['date']}, skipped", flush=True)
+            return record
+    model, curve = build(config, seed), _Curve()
+    began = time.perf_counter()
+    try:
+        model.learn(steps, callback=curve)
+        seconds = time.perf_counter() - began
+        eval_env = _eval_env(model, config, seed)
+        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
+        eval_env.close()
+    finally:
+        getattr(model, "close", model.get_env().close)()
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    with open(stem.with_suffix(".csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["env_steps", "wall_s", "return"])
+        writer.writerows(curve.rows)
+    record = {
+        "env": env_id,
+        "method": method,
+        "seed": seed,
+        "env_steps": model.num_timesteps,
+        "wall_s": seconds,
+        "eval_deterministic": float(mean),
+        "eval_deterministic_std": float(std),
+        "train_return_last100": curve.rows[-1][2] if curve.rows else None,
+        "date": date.today().isoformat(),
+        "config": config,
+    }
+    stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in record.items() if k != "config"}), flush=True)
+    return record
+
+
+def table(records: list[dict[str, Any]]) -> str:
+    """Deterministic evaluation (mean +- std over seeds, and per seed) and wall-clock per env and method."""
+    lines = [
+        "| env | method | env steps | deterministic return (mean +- std over seeds) | per seed "
+        "| wall-clock s (median) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id in dict.fromkeys(r["env"] for r in records):
+        for method, label in METHODS.items():
+            runs = sorted(
+                (r for r in records if r["env"] == env_id and r["method"] == method), key=lambda r: r["seed"]
+            )
+            if not runs:
+                continue
+            returns = [r["eval_deterministic"] for r in runs]
+            mean, std = statistics.mean(returns), statistics.pstdev(returns)
+            seeds = " / ".join(f"{x:.2f}" for x in returns)
+            wall = statistics.median(r["wall_s"] for r in runs)
+            steps = f"{runs[0]['env_steps']:,}"
+            lines.append(f"| {env_id} | {label} | {steps} | {mean:.2f} +- {std:.2f} | {seeds} | {wall:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(records: list[dict[str, Any]], out: Path) -> None:
+    """One figure per env: each method's training return (mean and range over seeds) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for env_id in dict.fromkeys(r["env"] for r in records):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for i, method in enumerate(METHODS):
+            curves = []
+            for r in records:
+                if r["env"] == env_id and r["method"] == method:
+                    rows = list(csv.reader(open(out / "runs" / f"{env_id}_{method}_seed{r['seed']}.csv")))[1:]
+                    if rows:
+                        curves.append(np.array(rows, dtype=float))
+            if not curves:
+                continue
+            grid = np.linspace(0, min(c[-1, 0] for c in curves), 100)
+            ys = np.stack([np.interp(grid, c[:, 0], c[:, 2]) for c in curves])
+            ax.plot(grid, ys.mean(0), color=f"C{i}", label=METHODS[method])
+            ax.fill_between(grid, ys.min(0), ys.max(0), color=f"C{i}", alpha=0.2)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("training return (last 100 episodes)")
+        ax.set_title(env_id)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / f"{env_id}.png", dpi=100)
+        plt.close(fig)
+
+
+def bench_external(
+    envs: list[str], seeds: int, steps: int | None, out: Path, methods: list[str] | None = None
+) -> dict[str, Any]:
+    """Every method and seed on every env, one after the other; then the table and the curves."""
+    records = [
+        run(method, env_id, seed, steps or BUDGETS.get(env_id, 100_000), out)
+        for env_id in envs
+        for method in methods or METHODS
+        for seed in range(seeds)
+    ]
+    markdown = table(records)
+    (out / "external.md").write_text(markdown)
+    plot(records, out)
+    print(markdown)
+    return {"runs": [{k: v for k, v in r.items() if k != "config"} for r in records]}

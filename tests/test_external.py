@@ -1,0 +1,37 @@
+"""`python -m sb3_ald.bench external`: the three methods side by side on a public benchmark (tiny budget)."""
+
+import json
+import sys
+
+import pytest
+
+from sb3_ald.bench import main
+
+pytest.importorskip("rl_zoo3")
+pytest.importorskip("sb3_contrib")
+
+
+def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
+    args = ["external", "--envs", "CartPoleNoVel-v1", "--seeds", "2", "--steps", "320"]
+    args += ["--out", str(tmp_path)]
+    main(args)
+    first = capsys.readouterr().out
+    table = (tmp_path / "external.md").read_text()
+    for method in ("ALD", "VMPO-LSTM", "RecurrentPPO"):
+        assert f"| CartPoleNoVel-v1 | {method} |" in table
+    runs = sorted((tmp_path / "runs").glob("*.json"))
+    assert len(runs) == 6 and (tmp_path / "CartPoleNoVel-v1.png").stat().st_size > 0
+    record = json.loads(runs[0].read_text())
+    assert record["env_steps"] >= 320 and record["eval_deterministic"] > 0 and record["config"]["normalize"]
+    main(args)  # everything is on disk with the same settings: nothing trains again
+    second = capsys.readouterr().out
+    assert first.count('"eval_deterministic"') == 6 and '"eval_deterministic"' not in second
+    assert second.count("skipped") == 6 and (tmp_path / "external.md").read_text() == table
+
+
+def test_external_names_the_extra_an_env_needs(monkeypatch):
+    from sb3_ald.external import register_envs
+
+    monkeypatch.setitem(sys.modules, "popgym", None)  # what an install without popgym imports
+    with pytest.raises(ImportError, match=r"sb3-ald\[benchmarks\]"):
+        register_envs("popgym-RepeatPreviousEasy-v0")
