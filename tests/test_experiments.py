@@ -21,6 +21,7 @@ FILES = {
 }
 NOT_ALGORITHM_ARGS = ("n_envs", "n_timesteps", "normalize")
 SMALL_BUDGET = ("vmpo", "vmpo_cpu", "ald", "ald_cpu")  # files with the small-budget entries below
+PUBLIC = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "MiniGrid-MemoryS7-v0")
 
 
 def entries():
@@ -28,7 +29,8 @@ def entries():
         for preset in ("", "_cpu"):
             config = yaml.safe_load((EXPERIMENTS / f"{name}{preset}.yml").read_text())
             config.pop("default", None)  # the fallback for other envs (below)
-            config.pop("CartPoleNoVel-v1", None)  # rl-zoo3's memory task at its 100k budget (below)
+            for env_id in PUBLIC:  # public memory benchmarks (below)
+                config.pop(env_id, None)
             assert set(config) == set(envs.ENV_IDS), f"{name}{preset}.yml must cover every env"
             for env_id, hyperparams in config.items():
                 yield pytest.param(name, preset, env_id, hyperparams, id=f"{name}{preset}-{env_id}")
@@ -85,3 +87,21 @@ def test_each_file_says_which_preset_it_is():
     for path in EXPERIMENTS.glob("*.yml"):
         header = path.read_text().split("\n\n")[0]
         assert ("PAPER preset" in header) != ("CPU preset" in header), path.name
+
+
+@pytest.mark.parametrize("name", SMALL_BUDGET)
+def test_the_public_benchmarks_entries_build_what_the_envs_need(name):
+    """PendulumNoVel-v1 normalises its observations; MiniGrid-MemoryS7-v0 acts on the image alone."""
+    pytest.importorskip("minigrid")
+    import rl_zoo3.import_envs  # noqa: F401 (registers PendulumNoVel-v1)
+
+    algo_class = ALD if name.startswith("ald") else VMPO
+    preset = "cpu" if name.endswith("_cpu") else "paper"
+    pendulum = algo_class.from_preset(preset, "PendulumNoVel-v1", n_envs=1, seed=0)
+    assert type(pendulum.get_env()).__name__ == "VecNormalize" and pendulum.gamma == 0.9
+    assert pendulum.action_space.shape == (1,)
+    grid = algo_class.from_preset(preset, "MiniGrid-MemoryS7-v0", n_envs=1, seed=0, n_steps=4, batch_size=1)
+    assert grid.observation_space.shape == (3, 7, 7)  # ImgObsWrapper's image, channel-first for the CNN
+    grid.learn(8)
+    grid.close()
+    pendulum.close()

@@ -2,6 +2,9 @@
 # CPU preset: what two CPU cores train in minutes (the comparison in the README comes from it, through
 # experiments/reproduce.py): 32 envs, batch 32 trajectories, T_U = n_steps = 20, lr 1e-3, K_L 10;
 # LSTM 32 (I-Maze) / 128 (Meta-Fetch); a small GTrXL (d 64, 2 layers, 4 heads x 16, memory 32).
+# No learner-side KL to the actor (learner_kl_coef 0): at these learning rates it holds the learner back
+# to its lagging actor (I-Maze 9: 0.49-0.50M env steps to 0.9 without it, 0.61-0.90M with it at 1;
+# experiments/results/IMaze-9-v0/lag.md).
 # ald.yml holds the paper's settings.
 
 IMaze-9-v0:
@@ -20,6 +23,7 @@ IMaze-9-v0:
   target_dprl: 2.0
   actor_update_interval: 10
   distill_value_coef: 0.1
+  learner_kl_coef: 0.0
 
 IMaze-15-v0:
   policy: LstmPolicy
@@ -37,6 +41,7 @@ IMaze-15-v0:
   target_dprl: 2.0
   actor_update_interval: 10
   distill_value_coef: 0.1
+  learner_kl_coef: 0.0
 
 MetaFetch-3-v0:
   policy: LstmPolicy
@@ -54,6 +59,7 @@ MetaFetch-3-v0:
   target_dprl: 2.0
   actor_update_interval: 10
   distill_value_coef: 0.1
+  learner_kl_coef: 0.0
 
 MetaFetch-4-v0:
   policy: LstmPolicy
@@ -71,6 +77,7 @@ MetaFetch-4-v0:
   target_dprl: 2.0
   actor_update_interval: 10
   distill_value_coef: 0.1
+  learner_kl_coef: 0.0
 
 # rl-zoo3's CartPoleNoVel-v1 (CartPole without velocities; import rl_zoo3.import_envs), at rl-zoo3's
 # RecurrentPPO budget, 100k env steps: observations normalised (VecNormalize, as rl-zoo3's tuned
@@ -89,6 +96,48 @@ CartPoleNoVel-v1:
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.8
   gamma: 0.98
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+
+# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions): the default
+# entry with observations normalised and rl-zoo3's RecurrentPPO gamma 0.9. Not tuned yet (issue 13).
+PendulumNoVel-v1:
+  policy: LstmPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.9
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+
+# MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the default entry on MiniGrid's image alone (ImgObsWrapper;
+# its observation is a dict with a text mission). Not tuned yet (issue 13).
+MiniGrid-MemoryS7-v0:
+  policy: LstmPolicy
+  env_wrapper: minigrid.wrappers.ImgObsWrapper
+  n_envs: 8
+  n_timesteps: !!float 5e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.99
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy

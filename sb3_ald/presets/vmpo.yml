@@ -72,6 +72,40 @@ CartPoleNoVel-v1:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
 
+# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions): the default
+# entry with observations normalised and rl-zoo3's RecurrentPPO gamma 0.9. Not tuned yet (issue 13).
+PendulumNoVel-v1:
+  policy: LstmPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.9
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+
+# MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the default entry on MiniGrid's image alone (ImgObsWrapper;
+# its observation is a dict with a text mission). Not tuned yet (issue 13).
+MiniGrid-MemoryS7-v0:
+  policy: LstmPolicy
+  env_wrapper: minigrid.wrappers.ImgObsWrapper
+  n_envs: 8
+  n_timesteps: !!float 5e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+
 # Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
 # T_U 20, batches of one rollout (8 trajectories), 10 gradient steps on each (n_epochs), lr 1e-3 and the
 # duals at 1e-2 (so the temperature follows the advantages within a few thousand updates), TD(lambda 0.8)
