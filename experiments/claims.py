@@ -54,7 +54,9 @@ METHODS = {"ald": "ALD", "vmpo-lstm": "LSTM", "vmpo-gtrxl": "GTrXL", "asymmetric
 
 
 def _order(runs: Runs, measure: Callable[[Runs, str], float], show: Callable[[float], str]) -> str:
-    return ", ".join(f"{label} {show(measure(runs, name))}" for name, label in METHODS.items())
+    return ", ".join(
+        f"{label} {show(measure(runs, name))}" for name, label in METHODS.items() if name in runs
+    )
 
 
 Claim = tuple[str, str, str, str, bool | None]  # claim, where, rule, numbers, holds
@@ -134,11 +136,15 @@ def claims(results: Path) -> list[Claim]:
         add(
             "In wall-clock time ALD is unmatched by any other procedure",
             where,
-            "ALD's wall-clock to 0.9 < every other method's",
+            "ALD's wall-clock to 0.9 < every other method's that ran (at least the LSTM and the GTrXL)",
             lambda runs=runs: _order(runs, wall, _s),
-            lambda runs=runs: all(wall(runs, "ald") < wall(runs, m) for m in METHODS if m != "ald"),
+            lambda runs=runs: all(
+                wall(runs, "ald") < wall(runs, m) for m in METHODS if m != "ald" and m in runs
+            ),
             runs,
-            *METHODS,
+            "ald",
+            "vmpo-lstm",
+            "vmpo-gtrxl",
         )
     runs = folders["IMaze-9-v0-processes"]
 

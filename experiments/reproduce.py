@@ -12,7 +12,9 @@ Figures (CPU preset, three seeds; ``--seeds`` and ``--steps`` change that):
 - ``6``: Meta-Fetch 4, the four methods at a fixed budget (``FIXED_BUDGET`` env steps), mean return and
   success (at least one full fetch sequence);
 - ``3``: distillation ablations on I-Maze 15: DpRL in {1, 2, 5, 10}, and HOGWILD! (N_D in {1, 2, 4}
-  distill threads) at equal DpRL 5.
+  distill threads) at equal DpRL 5;
+- ``lag`` (not in ``all``): why ALD's actor needs more env steps than the GTrXL, on I-Maze 9: the
+  learner-side KL coefficient, the replay size, K_A and the actor's size.
 
 Runs go one after the other, so wall-clock times are comparable, into ``experiments/results/<env>/`` (or
 ``<env>-<actors>`` with an actor pool; ``--out`` moves that root): one CSV per run (env steps, wall
@@ -73,7 +75,7 @@ FILES = {
 }
 ALGOS = tuple(FILES)
 EXPERIMENTS = Path(__file__).resolve().parent
-FIXED_BUDGET = 2_000_000  # figure 6's env steps per run
+FIXED_BUDGET = 1_000_000  # figure 6's env steps per run: its 12 runs took 21 min on two cores (2026-12-16)
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,20 @@ FIGURES = {
         ),
     ),
 }
+# Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size.
+_LAG = (
+    _ald("ald-kl1", "learner KL 1", learner_kl_coef=1.0),
+    _ald("ald-kl0.1", "learner KL 0.1", learner_kl_coef=0.1),
+    _ald("ald-kl0", "learner KL 0 (the CPU preset)", learner_kl_coef=0.0),
+    _ald("ald-kl1-replay256", "KL 1, replay 8 batches", learner_kl_coef=1.0, replay_size=256),
+    _ald("ald-kl1-replay96", "KL 1, replay 3 batches", learner_kl_coef=1.0, replay_size=96),
+    _ald("ald-kl1-ka1", "KL 1, K_A 1", learner_kl_coef=1.0, actor_update_interval=1),
+    _ald("ald-lstm64", "KL 0, LSTM 64 actor", learner_kl_coef=0.0, policy_kwargs={"lstm_hidden_size": 64}),
+    _ald("ald-value0", "KL 0, alpha_V 0", distill_value_coef=0.0),
+)
+FIGURES["lag"] = Figure(
+    "IMaze-9-v0", _LAG, (Panel("lag", "what the actor's lag depends on", tuple(s.name for s in _LAG)),)
+)
 ORDER = ("4", "5", "6", "3")  # figure 3 last: it shares its ALD runs with figure 5's
 
 
@@ -312,11 +328,14 @@ def _median(values: list[float | None]) -> float | None:
 
 
 def _missed(runs: list[dict[str, Any]], args: argparse.Namespace) -> str:
-    reached = [r for r in runs if r["steps_to_threshold"] is not None]
-    if len(reached) == len(runs):
+    missed = [r for r in runs if r["steps_to_threshold"] is None]
+    if not missed:
         return ""
-    limit = f" in {args.time_limit:.0f} s" if args.time_limit else ""
-    return f" ({len(runs) - len(reached)} of {len(runs)} seeds missed{limit})"
+    if all(r["time_limited"] for r in missed):
+        within = f" in {args.time_limit:.0f} s"
+    else:
+        within = "" if any(r["time_limited"] for r in missed) else f" in {args.steps / 1e6:g}M env steps"
+    return f" ({len(missed)} of {len(runs)} seeds missed{within})"
 
 
 def _to_threshold(runs: list[dict[str, Any]], args: argparse.Namespace) -> tuple[str, str]:
@@ -569,7 +588,7 @@ def main(argv: list[str] | None = None) -> None:
     args.command = "python experiments/reproduce.py " + " ".join(argv)
     args.set = dict(args.set)
     if args.figure:
-        names = ORDER if "all" in args.figure else [n for n in ORDER if n in args.figure]
+        names = ORDER if "all" in args.figure else [n for n in FIGURES if n in args.figure]
         jobs = [(FIGURES[n], n) for n in names]
     else:
         jobs = [(Figure(args.env, _methods(tuple(args.algos)), (_methods_panel(tuple(args.algos)),)), None)]

@@ -18,7 +18,7 @@ def test_main_job_ends_with_a_verdict_and_writes_model_log_and_actor(tmp_path, c
     printed = capsys.readouterr().out
     assert code == 1  # 640 env steps cannot reach 0.9 success, and the verdict says so
     assert "ALD did NOT reach 0.90 success on IMaze-9-v0 within" in printed
-    assert "the committed figure is 0.56M env steps" in printed
+    assert f"the committed figure is {REFERENCE['IMaze-9-v0']['steps'] / 1e6:.2f}M env steps" in printed
     assert "The deployed actor (numpy, no torch) succeeded in" in printed
     model = ALD.load(out / "ald_IMaze-9-v0.zip")
     assert model.n_envs == 4 and model.learning_rate == 1e-3  # the CPU preset, with the override

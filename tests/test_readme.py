@@ -32,8 +32,41 @@ def test_readme_pictures_exist():
         assert (ROOT / picture).is_file(), picture
 
 
-@pytest.mark.parametrize("results", ["IMaze-9-v0", "IMaze-9-v0-processes", "IMaze-9-v0-ray"])
-def test_readme_shows_the_committed_comparison_tables(results):
-    table = (ROOT / "experiments" / "results" / results / "table.md").read_text()
+def committed_tables() -> list[str]:
+    """Every table experiments/reproduce.py wrote (its folders hold a summary.json)."""
+    results = ROOT / "experiments" / "results"
+    return sorted(
+        str(p.relative_to(results)) for p in results.glob("*/*.md") if (p.parent / "summary.json").exists()
+    )
+
+
+def test_the_figures_tables_are_all_checked():
+    tables = committed_tables()
+    folders = ("IMaze-9-v0", "IMaze-9-v0-processes", "IMaze-9-v0-ray", "IMaze-15-v0", "IMaze-15-v0-processes")
+    for figure in (*folders, "MetaFetch-4-v0"):
+        assert f"{figure}/table.md" in tables
+    for ablation in ("value_distillation", "dprl", "hogwild"):
+        assert f"IMaze-15-v0/{ablation}.md" in tables
+    assert "IMaze-9-v0/lag.md" in tables
+
+
+@pytest.mark.parametrize("results", committed_tables())
+def test_readme_shows_the_committed_tables(results):
+    table = (ROOT / "experiments" / "results" / results).read_text()
     readme = (ROOT / "README.md").read_text()
     assert all(line in readme for line in table.splitlines())
+
+
+def test_readme_shows_the_committed_claims_and_they_are_current():
+    """claims.md is what experiments/claims.py makes of the committed runs, and the README shows it."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("claims", ROOT / "experiments" / "claims.py")
+    claims = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = claims
+    spec.loader.exec_module(claims)
+    committed = (ROOT / "experiments" / "results" / "claims.md").read_text()
+    assert claims.markdown(claims.claims(ROOT / "experiments" / "results")) == committed
+    readme = (ROOT / "README.md").read_text()
+    assert all(line in readme for line in committed.splitlines())
