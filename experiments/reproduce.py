@@ -114,7 +114,7 @@ def _ald(name: str, label: str, **overrides: Any) -> Setting:
 
 
 def _methods_panel(algos: tuple[str, ...] = ALGOS) -> Panel:
-    return Panel("table", "the four methods", algos)
+    return Panel("table", "the methods", algos)
 
 
 _DPRL = tuple(_ald(f"ald-dprl{d}", f"DpRL {d}", target_dprl=float(d)) for d in (1, 2, 5, 10))
@@ -463,8 +463,8 @@ def plot(
                 ax.legend()
     fig.suptitle(title)
     fig.tight_layout()
-    main = "comparison" if panel.name == "table" else panel.name
-    fig.savefig(out / f"{main}.png", dpi=100)
+    stem = "comparison" if panel.name == "table" else panel.name
+    fig.savefig(out / f"{stem}.png", dpi=100)
     plt.close(fig)
 
     fig, axes = plt.subplots(1, len(curves), figsize=(3.2 * len(curves), 3), sharey=True, squeeze=False)
