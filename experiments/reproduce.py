@@ -352,44 +352,54 @@ def _number(value: float | None, spec: str) -> str:
 
 
 def _share(runs: list[dict[str, Any]], key: str) -> str:
-    value = _median([r[key] for r in runs])
+    value = _of(runs, key)
     return f"{100 * value:.0f}%" if value is not None else "-"
+
+
+def _of(runs: list[dict[str, Any]], key: str) -> float | None:
+    return _median([r.get(key) for r in runs])
+
+
+def _markdown(columns: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows]) + "\n"
 
 
 def methods_table(groups: dict[str, list[dict[str, Any]]], args: argparse.Namespace) -> str:
     """The comparison as markdown (figure 1's columns): medians over seeds; runs that missed say so."""
     to = f"to {args.threshold} success"
-    lines = [
-        f"| method | env steps {to} | wall-clock s {to} | actor SPS | env steps/s | learner idle "
-        "| learner waits for distillation |",
-        "|---|---|---|---|---|---|---|",
+    columns = ["method", f"env steps {to}", f"wall-clock s {to}", "actor SPS", "env steps/s", "learner idle"]
+    rows = [
+        [
+            LABELS[algo],
+            *_to_threshold(runs, args),
+            f"{_of(runs, 'actor_sps'):,.0f}",
+            f"{_of(runs, 'env_sps'):,.0f}",
+            _share(runs, "learner_idle"),
+            _share(runs, "learner_paced") if algo == "ald" else "-",
+        ]
+        for algo, runs in groups.items()
     ]
-    for algo, runs in groups.items():
-        steps, wall = _to_threshold(runs, args)
-        paced = _share(runs, "learner_paced") if algo == "ald" else "-"
-        lines.append(
-            f"| {LABELS[algo]} | {steps} | {wall} | {_median([r['actor_sps'] for r in runs]):,.0f} "
-            f"| {_median([r['env_sps'] for r in runs]):,.0f} | {_share(runs, 'learner_idle')} | {paced} |"
-        )
-    return "\n".join(lines) + "\n"
+    return _markdown([*columns, "learner waits for distillation"], rows)
 
 
 def budget_table(groups: dict[str, list[dict[str, Any]]], args: argparse.Namespace) -> str:
     """A fixed budget: where each method ends (medians over seeds of the last 100 episodes)."""
-    lines = [
-        "| method | env steps | mean return at the end | success at the end | wall-clock s | actor SPS "
-        "| env steps/s | learner idle |",
-        "|---|---|---|---|---|---|---|---|",
+    columns = ["method", "env steps", "mean return at the end", "success at the end", "wall-clock s"]
+    rows = [
+        [
+            LABELS[algo],
+            f"{_of(runs, 'env_steps') / 1e6:.2f}M",
+            _number(_of(runs, "final_return"), ".2f"),
+            _number(_of(runs, "final_success"), ".2f"),
+            f"{_of(runs, 'wall_s'):.0f}",
+            f"{_of(runs, 'actor_sps'):,.0f}",
+            f"{_of(runs, 'env_sps'):,.0f}",
+            _share(runs, "learner_idle"),
+        ]
+        for algo, runs in groups.items()
     ]
-    for algo, runs in groups.items():
-        ret, success = _median([r["final_return"] for r in runs]), _median([r["final_success"] for r in runs])
-        lines.append(
-            f"| {LABELS[algo]} | {_median([r['env_steps'] for r in runs]) / 1e6:.2f}M "
-            f"| {_number(ret, '.2f')} | {_number(success, '.2f')} "
-            f"| {_median([r['wall_s'] for r in runs]):.0f} | {_median([r['actor_sps'] for r in runs]):,.0f} "
-            f"| {_median([r['env_sps'] for r in runs]):,.0f} | {_share(runs, 'learner_idle')} |"
-        )
-    return "\n".join(lines) + "\n"
+    return _markdown([*columns, "actor SPS", "env steps/s", "learner idle"], rows)
 
 
 def ablation_table(
@@ -397,20 +407,19 @@ def ablation_table(
 ) -> str:
     """ALD's settings side by side: to the threshold, and the DpRL each held."""
     to = f"to {args.threshold} success"
-    lines = [
-        f"| setting | env steps {to} | wall-clock s {to} | measured DpRL | learner waits for distillation "
-        "| env steps/s | success at the end |",
-        "|---|---|---|---|---|---|---|",
+    columns = ["setting", f"env steps {to}", f"wall-clock s {to}", "measured DpRL"]
+    rows = [
+        [
+            labels[name],
+            *_to_threshold(runs, args),
+            _number(_of(runs, "dprl"), ".1f"),
+            _share(runs, "learner_paced"),
+            f"{_of(runs, 'env_sps'):,.0f}",
+            _number(_of(runs, "final_success"), ".2f"),
+        ]
+        for name, runs in groups.items()
     ]
-    for name, runs in groups.items():
-        steps, wall = _to_threshold(runs, args)
-        dprl = _number(_median([r.get("dprl") for r in runs]), ".1f")
-        lines.append(
-            f"| {labels[name]} | {steps} | {wall} | {dprl} "
-            f"| {_share(runs, 'learner_paced')} | {_median([r['env_sps'] for r in runs]):,.0f} "
-            f"| {_number(_median([r['final_success'] for r in runs]), '.2f')} |"
-        )
-    return "\n".join(lines) + "\n"
+    return _markdown([*columns, "learner waits for distillation", "env steps/s", "success at the end"], rows)
 
 
 # ---------------------------------------------------------------------------------------------- plots
