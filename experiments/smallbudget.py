@@ -25,7 +25,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_ald import ALD, VMPO
-from sb3_ald.external import ppo_lstm_settings
+from sb3_ald.external import ppo_lstm_settings, with_training_statistics
 
 try:
     from sb3_contrib import RecurrentPPO
@@ -89,7 +89,7 @@ def run(
         model = RecurrentPPO("MlpLstmPolicy", env, seed=seed, **kwargs)
         began = time.perf_counter()
         model.learn(steps)
-        return _evaluate(model, env, env_id, seed, normalize, n_eval, time.perf_counter() - began) | {
+        return _evaluate(model, env, env_id, seed, n_eval, time.perf_counter() - began) | {
             "algo": algo,
             "steps": steps,
             "kwargs": "rl-zoo3 ppo_lstm.yml",
@@ -122,13 +122,11 @@ def run(
     model.learn(steps)
     seconds = time.perf_counter() - began
     result: dict[str, Any] = {"algo": algo, "steps": steps, "kwargs": shown, "normalize": normalize}
-    result |= _evaluate(model, env, env_id, seed, normalize, n_eval, seconds)
+    result |= _evaluate(model, env, env_id, seed, n_eval, seconds)
     result["updates"] = len(history)
     result["diagnostics"] = _phases(history)
     if algo == "ald":  # the learner never acts in training; how good is what the actor is distilled from?
-        learner, _ = evaluate_policy(
-            model.learner, _eval_env(env, env_id, seed, normalize), n_eval, deterministic=True
-        )
+        learner, _ = evaluate_policy(model.learner, _eval_env(env, env_id, seed), n_eval, deterministic=True)
         result["eval_learner_deterministic"] = round(float(learner), 1)
         result["diagnostics"].update(_phases(distill_history))
         result["distill_steps"] = len(distill_history)
@@ -136,13 +134,11 @@ def run(
     return result
 
 
-def _evaluate(
-    model: Any, env: Any, env_id: str, seed: int, normalize: bool, n_eval: int, seconds: float
-) -> dict[str, Any]:
+def _evaluate(model: Any, env: Any, env_id: str, seed: int, n_eval: int, seconds: float) -> dict[str, Any]:
     """Training return of the last 100 episodes, and deterministic and stochastic evaluation."""
     buffer = model.ep_info_buffer
     train_return = float(np.mean([info["r"] for info in buffer])) if buffer else 0.0
-    eval_env = _eval_env(env, env_id, seed, normalize)
+    eval_env = _eval_env(env, env_id, seed)
     det, det_std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
     sto, _ = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=False)
     eval_env.close()
@@ -157,13 +153,11 @@ def _evaluate(
     }
 
 
-def _eval_env(env: Any, env_id: str, seed: int, normalize: bool) -> Any:
+def _eval_env(env: Any, env_id: str, seed: int) -> Any:
     """One env, seeded apart from training; with the training envs' observation statistics, frozen."""
-    eval_env = make_vec_env(env_id, n_envs=1, seed=seed + 1000, vec_env_cls=DummyVecEnv)
-    if normalize:
-        eval_env = VecNormalize(eval_env, training=False, norm_obs=True, norm_reward=False)
-        eval_env.obs_rms = env.obs_rms
-    return eval_env
+    return with_training_statistics(
+        make_vec_env(env_id, n_envs=1, seed=seed + 1000, vec_env_cls=DummyVecEnv), env
+    )
 
 
 def _phases(history: list[dict[str, float]]) -> dict[str, list[float]]:

@@ -143,14 +143,18 @@ def build(config: dict[str, Any], seed: int) -> Any:
     return cls(env=env, seed=seed, async_learner=False, **kwargs)  # one seed, one result
 
 
+def with_training_statistics(env: VecEnv, train_env: VecEnv) -> VecEnv:
+    """An evaluation env normalised as the training envs are (observations only), the statistics frozen."""
+    if not isinstance(train_env, VecNormalize):
+        return env
+    env = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
+    env.obs_rms = train_env.obs_rms
+    return env
+
+
 def _eval_env(model: Any, config: dict[str, Any], seed: int) -> VecEnv:
     """One env seeded apart from training, with the training observation statistics, frozen."""
-    env = _envs(config, 1, seed + 1000)
-    train_env = model.get_env()
-    if isinstance(train_env, VecNormalize):
-        env = VecNormalize(env, training=False, norm_obs=train_env.norm_obs, norm_reward=False)
-        env.obs_rms = train_env.obs_rms
-    return env
+    return with_training_statistics(_envs(config, 1, seed + 1000), model.get_env())
 
 
 def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int = 20) -> dict[str, Any]:
