@@ -62,6 +62,7 @@ import sb3_ald  # noqa: F401
 from envs.bench import machine
 from sb3_ald.actor_pool import ACTOR_KINDS, start_method_server
 from sb3_ald.ald import ALD
+from sb3_ald.preset import load_preset
 from sb3_ald.vmpo import VMPO
 
 LABELS = {"ald": "ALD", "vmpo-lstm": "LSTM", "vmpo-gtrxl": "GTrXL", "asymmetric": "Asymm. AC"}
@@ -74,7 +75,6 @@ FILES = {
     "asymmetric": (VMPO, "asymmetric"),
 }
 ALGOS = tuple(FILES)
-EXPERIMENTS = Path(__file__).resolve().parent
 FIXED_BUDGET = 1_000_000  # figure 6's env steps per run: its 12 runs took 21 min on two cores (2026-12-16)
 
 
@@ -165,8 +165,7 @@ ORDER = ("4", "5", "6", "3")  # figure 3 last: it shares its ALD runs with figur
 
 def hyperparams(algo: str, preset: str, env_id: str) -> dict[str, Any]:
     """The experiment file's entry for the env (what ``python -m sb3_ald.train -conf`` would use)."""
-    suffix = "_cpu" if preset == "cpu" else ""
-    return yaml.safe_load((EXPERIMENTS / f"{FILES[algo][1]}{suffix}.yml").read_text())[env_id]
+    return load_preset(FILES[algo][1], preset, env_id)
 
 
 def settings_of(setting: Setting, env_id: str, args: argparse.Namespace) -> dict[str, Any]:
