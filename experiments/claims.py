@@ -167,14 +167,14 @@ def claims(results: Path) -> list[Claim]:
         *METHODS,
     )
     runs = folders["IMaze-15-v0"]
-    dprl = ("ald-dprl1", "ald", "ald-dprl5", "ald-dprl10")  # DpRL 2 is the preset's: the method's runs
+    dprl = ("ald-dprl1", "ald-value0.1", "ald-dprl5", "ald-dprl10")  # at alpha_V 0.1: DpRL 2 is that run
     add(
         "A higher DpRL ratio gives better sample efficiency, saturating around 10",
         "I-Maze 15, batched, one distill thread",
         "env steps to 0.9 fall from DpRL 1 to 5; DpRL 10 within 10% of DpRL 5 or better",
         lambda: ", ".join(f"DpRL {d} {_m(steps(runs, n))}" for d, n in zip((1, 2, 5, 10), dprl, strict=True)),
         lambda: (
-            steps(runs, "ald-dprl1") > steps(runs, "ald") > steps(runs, "ald-dprl5")
+            steps(runs, "ald-dprl1") > steps(runs, "ald-value0.1") > steps(runs, "ald-dprl5")
             and steps(runs, "ald-dprl10") <= 1.1 * steps(runs, "ald-dprl5")
         ),
         runs,
@@ -193,7 +193,7 @@ def claims(results: Path) -> list[Claim]:
         runs,
         *hogwild,
     )
-    value = ("ald-value0", "ald", "ald-value1")  # alpha_V 0.1 is the preset's
+    value = ("ald", "ald-value0.1", "ald-value1")  # alpha_V 0 is the preset's
     add(
         "Value distillation helps",
         "I-Maze 15, batched",
@@ -201,7 +201,7 @@ def claims(results: Path) -> list[Claim]:
         lambda: ", ".join(
             f"alpha_V {a} {_m(steps(runs, n))}" for a, n in zip((0, 0.1, 1), value, strict=True)
         ),
-        lambda: min(steps(runs, "ald"), steps(runs, "ald-value1")) < steps(runs, "ald-value0"),
+        lambda: min(steps(runs, "ald-value0.1"), steps(runs, "ald-value1")) < steps(runs, "ald"),
         runs,
         *value,
     )

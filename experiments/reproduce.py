@@ -117,9 +117,13 @@ def _methods_panel(algos: tuple[str, ...] = ALGOS) -> Panel:
     return Panel("table", "the methods", algos)
 
 
-_DPRL = tuple(_ald(f"ald-dprl{d}", f"DpRL {d}", target_dprl=float(d)) for d in (1, 2, 5, 10))
+# Figure 3 ran at alpha_V 0.1, the preset's value then (its runs stay: alpha_V 0 moves every setting alike).
+_DPRL = tuple(
+    _ald(f"ald-dprl{d}", f"DpRL {d}", target_dprl=float(d), distill_value_coef=0.1) for d in (1, 2, 5, 10)
+)
 _HOGWILD = tuple(
-    _ald(f"ald-dprl5-nd{n}", f"N_D {n}", target_dprl=5.0, n_distill_workers=n) for n in (1, 2, 4)
+    _ald(f"ald-dprl5-nd{n}", f"N_D {n}", target_dprl=5.0, n_distill_workers=n, distill_value_coef=0.1)
+    for n in (1, 2, 4)
 )
 FIGURES = {
     "4": Figure("IMaze-9-v0", _methods(), (_methods_panel(),)),
@@ -146,16 +150,30 @@ FIGURES = {
         ),
     ),
 }
-# Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size.
+# Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size and
+# alpha_V. The study ran at alpha_V 0.1, the preset's value then; its last line is today's preset.
+_V = 0.1
 _LAG = (
-    _ald("ald-kl1", "learner KL 1", learner_kl_coef=1.0),
-    _ald("ald-kl0.1", "learner KL 0.1", learner_kl_coef=0.1),
-    _ald("ald-kl0", "learner KL 0 (the CPU preset)", learner_kl_coef=0.0),
-    _ald("ald-kl1-replay256", "KL 1, replay 8 batches", learner_kl_coef=1.0, replay_size=256),
-    _ald("ald-kl1-replay96", "KL 1, replay 3 batches", learner_kl_coef=1.0, replay_size=96),
-    _ald("ald-kl1-ka1", "KL 1, K_A 1", learner_kl_coef=1.0, actor_update_interval=1),
-    _ald("ald-lstm64", "KL 0, LSTM 64 actor", learner_kl_coef=0.0, policy_kwargs={"lstm_hidden_size": 64}),
-    _ald("ald-value0", "KL 0, alpha_V 0", distill_value_coef=0.0),
+    _ald("ald-kl1", "learner KL 1", learner_kl_coef=1.0, distill_value_coef=_V),
+    _ald("ald-kl0.1", "learner KL 0.1", learner_kl_coef=0.1, distill_value_coef=_V),
+    _ald("ald-kl0", "learner KL 0", learner_kl_coef=0.0, distill_value_coef=_V),
+    _ald(
+        "ald-kl1-replay256",
+        "KL 1, replay 8 batches",
+        learner_kl_coef=1.0,
+        replay_size=256,
+        distill_value_coef=_V,
+    ),
+    _ald(
+        "ald-kl1-replay96",
+        "KL 1, replay 3 batches",
+        learner_kl_coef=1.0,
+        replay_size=96,
+        distill_value_coef=_V,
+    ),
+    _ald("ald-kl1-ka1", "KL 1, K_A 1", learner_kl_coef=1.0, actor_update_interval=1, distill_value_coef=_V),
+    _ald("ald-lstm64", "KL 0, LSTM 64 actor", policy_kwargs={"lstm_hidden_size": 64}, distill_value_coef=_V),
+    _ald("ald-value0", "KL 0, alpha_V 0 (the CPU preset)", distill_value_coef=0.0),
 )
 FIGURES["lag"] = Figure(
     "IMaze-9-v0", _LAG, (Panel("lag", "what the actor's lag depends on", tuple(s.name for s in _LAG)),)

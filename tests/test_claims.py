@@ -48,8 +48,10 @@ def test_claims_follow_their_rules(tmp_path):
     assert result[("ALD recovers the transformer's sample efficiency", where)] is True
     assert result[("In wall-clock time ALD is unmatched by any other procedure", where)] is False
 
-    write_runs(imaze15, "ald-value0", [700_000] * 3, [70.0] * 3)
+    write_runs(imaze15, "ald-value0.1", [700_000] * 3, [70.0] * 3)  # alpha_V 0 (the preset's ALD) 0.6M
     write_runs(imaze15, "ald-value1", [None] * 3, [None] * 3)
+    assert verdicts(claims, tmp_path)[("Value distillation helps", "I-Maze 15, batched")] is False
+    write_runs(imaze15, "ald-value1", [550_000] * 3, [55.0] * 3)
     assert verdicts(claims, tmp_path)[("Value distillation helps", "I-Maze 15, batched")] is True
 
 

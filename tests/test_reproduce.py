@@ -76,13 +76,13 @@ def test_every_figure_runs_end_to_end_and_a_rerun_resumes(tmp_path, capsys):
         assert (imaze15 / f"{name}.md").exists()
     for image in ("comparison", "seeds", "value_distillation", "dprl_seeds", "hogwild"):
         assert (imaze15 / f"{image}.png").stat().st_size > 0
-    # A setting equal to the file's (alpha_V 0.1, DpRL 2; N_D 1 at DpRL 5) is the run it equals.
+    # A setting equal to another (alpha_V 0, the file's; DpRL 2 at alpha_V 0.1; N_D 1 at DpRL 5) is its run.
     runs = {p.stem for p in imaze15.glob("*_seed0.json")}
     assert runs == {
         *(f"{a}_seed0" for a in reproduce.ALGOS),
         *(
             f"ald-{s}_seed0"
-            for s in ("value0", "value1", "dprl1", "dprl5", "dprl10", "dprl5-nd2", "dprl5-nd4")
+            for s in ("value0.1", "value1", "dprl1", "dprl5", "dprl10", "dprl5-nd2", "dprl5-nd4")
         ),
     }
     hogwild = (imaze15 / "hogwild.md").read_text()

@@ -5,6 +5,9 @@
 # No learner-side KL to the actor (learner_kl_coef 0): at these learning rates it holds the learner back
 # to its lagging actor (I-Maze 9: 0.49-0.50M env steps to 0.9 without it, 0.61-0.90M with it at 1;
 # experiments/results/IMaze-9-v0/lag.md).
+# No value distillation on I-Maze (distill_value_coef 0): the actor's value head is not needed to act, and
+# fitting it to the learner's value slowed the policy's distillation (I-Maze 9: 0.41M env steps to 0.9
+# against 0.50M at alpha_V 0.1; I-Maze 15: 0.48M against 0.53M; lag.md, value_distillation.md).
 # ald.yml holds the paper's settings.
 
 IMaze-9-v0:
@@ -22,7 +25,7 @@ IMaze-9-v0:
   n_distill_workers: 1
   target_dprl: 2.0
   actor_update_interval: 10
-  distill_value_coef: 0.1
+  distill_value_coef: 0.0
   learner_kl_coef: 0.0
 
 IMaze-15-v0:
@@ -40,7 +43,7 @@ IMaze-15-v0:
   n_distill_workers: 1
   target_dprl: 2.0
   actor_update_interval: 10
-  distill_value_coef: 0.1
+  distill_value_coef: 0.0
   learner_kl_coef: 0.0
 
 MetaFetch-3-v0:
