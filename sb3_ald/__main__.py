@@ -29,7 +29,7 @@ from sb3_ald.runtime import NumpyActor
 
 #: The committed figures the verdict compares with: ALD, CPU preset, batched acting (32 in-process
 #: envs), median over 3 seeds of experiments/results/IMaze-9-v0/summary.json (Intel Xeon, 2 cores).
-REFERENCE = {"IMaze-9-v0": {"steps": 479_360, "seconds": 51.1, "source": "experiments/results/IMaze-9-v0"}}
+REFERENCE = {"IMaze-9-v0": {"steps": 403_200, "seconds": 38.5, "source": "experiments/results/IMaze-9-v0"}}
 
 
 class SuccessProgressBar(ProgressBarCallback):
