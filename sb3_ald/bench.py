@@ -327,13 +327,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--methods", nargs="+", help="external: ald, vmpo-lstm, ppo_lstm (default: all)")
     parser.add_argument("--seeds", type=int, default=3, help="external: seeds per method and env")
     parser.add_argument("--steps", type=int, help="external: env steps per run (default: each env's budget)")
+    parser.add_argument(
+        "--report", action="store_true", help="external: tabulate the finished runs on disk, train nothing"
+    )
     args = parser.parse_args(argv)
     if args.what == "external":
         from sb3_ald.external import ENVS, bench_external
 
         th.set_num_threads(1)
         out = args.out or Path("experiments/results/external")
-        bench_external(args.envs or list(ENVS), args.seeds, args.steps, out, args.methods)
+        bench_external(args.envs or list(ENVS), args.seeds, args.steps, out, args.methods, args.report)
         return
     if args.what == "soak":
         _report_soak(args)

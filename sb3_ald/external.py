@@ -157,16 +157,24 @@ def _eval_env(model: Any, config: dict[str, Any], seed: int) -> VecEnv:
     return with_training_statistics(_envs(config, 1, seed + 1000), model.get_env())
 
 
+def finished(method: str, env_id: str, seed: int, steps: int, out: Path) -> dict[str, Any] | None:
+    """The run's record if it is on disk, with its curve, and ran with today's settings."""
+    register_envs(env_id)
+    stem = out / "runs" / f"{env_id}_{method}_seed{seed}"
+    if not (stem.with_suffix(".json").exists() and stem.with_suffix(".csv").exists()):
+        return None
+    record = json.loads(stem.with_suffix(".json").read_text())
+    return record if record["config"] == {**settings(method, env_id), "steps": steps} else None
+
+
 def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int = 20) -> dict[str, Any]:
     """Train and evaluate one run, or read it back if it is on disk with the same settings."""
-    register_envs(env_id)
+    record = finished(method, env_id, seed, steps, out)
+    if record is not None:
+        print(f"  {env_id} {method} seed {seed}: done on {record['date']}, skipped", flush=True)
+        return record
     config = {**settings(method, env_id), "steps": steps}
     stem = out / "runs" / f"{env_id}_{method}_seed{seed}"
-    if stem.with_suffix(".json").exists() and stem.with_suffix(".csv").exists():
-        record = json.loads(stem.with_suffix(".json").read_text())
-        if record["config"] == config:
-            print(f"  {env_id} {method} seed {seed}: done on {record['date']}, skipped", flush=True)
-            return record
     model, curve = build(config, seed), _Curve()
     began = time.perf_counter()
     try:
@@ -202,9 +210,9 @@ def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int 
 def table(records: list[dict[str, Any]]) -> str:
     """Deterministic evaluation (mean +- std over seeds, and per seed) and wall-clock per env and method."""
     lines = [
-        "| env | method | env steps | deterministic return (mean +- std over seeds) | per seed "
+        "| env | method | env steps | seeds | deterministic return (mean +- std over seeds) | per seed "
         "| wall-clock s (median) |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     for env_id in dict.fromkeys(r["env"] for r in records):
         for method, label in METHODS.items():
@@ -218,7 +226,10 @@ def table(records: list[dict[str, Any]]) -> str:
             seeds = " / ".join(f"{x:.2f}" for x in returns)
             wall = statistics.median(r["wall_s"] for r in runs)
             steps = f"{runs[0]['env_steps']:,}"
-            lines.append(f"| {env_id} | {label} | {steps} | {mean:.2f} +- {std:.2f} | {seeds} | {wall:.0f} |")
+            returns_cell = f"{mean:.2f} +- {std:.2f}"
+            lines.append(
+                f"| {env_id} | {label} | {steps} | {len(runs)} | {returns_cell} | {seeds} | {wall:.0f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -255,15 +266,27 @@ def plot(records: list[dict[str, Any]], out: Path) -> None:
 
 
 def bench_external(
-    envs: list[str], seeds: int, steps: int | None, out: Path, methods: list[str] | None = None
+    envs: list[str],
+    seeds: int,
+    steps: int | None,
+    out: Path,
+    methods: list[str] | None = None,
+    report: bool = False,
 ) -> dict[str, Any]:
-    """Every method and seed on every env, one after the other; then the table and the curves."""
-    records = [
-        run(method, env_id, seed, steps or BUDGETS.get(env_id, 100_000), out)
+    """Every method and seed on every env, one after the other; then the table and the curves. With
+    ``report``, nothing trains: the table and curves hold the runs already on disk with today's settings."""
+    jobs = [
+        (method, env_id, seed, steps or BUDGETS.get(env_id, 100_000))
         for env_id in envs
         for method in methods or METHODS
         for seed in range(seeds)
     ]
+    if report:
+        records = [r for r in (finished(*job, out) for job in jobs) if r is not None]
+        if not records:
+            raise FileNotFoundError(f"no finished run under {out / 'runs'} for these envs and methods")
+    else:
+        records = [run(*job, out) for job in jobs]
     markdown = table(records)
     (out / "external.md").write_text(markdown)
     plot(records, out)

@@ -27,6 +27,11 @@ def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
     second = capsys.readouterr().out
     assert first.count('"eval_deterministic"') == 6 and '"eval_deterministic"' not in second
     assert second.count("skipped") == 6 and (tmp_path / "external.md").read_text() == table
+    (tmp_path / "runs" / "CartPoleNoVel-v1_ald_seed1.json").unlink()  # an unfinished run
+    main([*args, "--report"])  # tabulates what is on disk; trains nothing
+    assert '"eval_deterministic"' not in capsys.readouterr().out
+    rows = [line.split(" | ") for line in (tmp_path / "external.md").read_text().splitlines()[2:]]
+    assert {row[1]: row[3] for row in rows} == {"ALD": "1", "VMPO-LSTM": "2", "RecurrentPPO": "2"}
 
 
 def test_external_names_the_extra_an_env_needs(monkeypatch):
