@@ -40,6 +40,24 @@ def test_the_small_budget_settings_recall_a_cue_in_a_tenth_of_the_env_steps():
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
 
 
+def test_alds_small_budget_entry_recalls_a_cue_within_18k_env_steps():
+    """ALD with the `default:` entry of experiments/ald_cpu.yml (those learner settings, an LSTM 64 actor
+    distilled from a small GTrXL at DpRL 10) reached 0.9 here in 10.6-12.6k env steps (seeds 0, 1); with one
+    gradient step per batch, as in the paper, in 19.5-21.5k (experiments/recall_budget.py)."""
+    preset = yaml.safe_load((EXPERIMENTS / "ald_cpu.yml").read_text())["default"]
+    kwargs = {k: v for k, v in preset.items() if k not in ("n_envs", "n_timesteps")}
+    env = make_vec_env(
+        RecallEnv, n_envs=preset["n_envs"], seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5}
+    )
+    model = ALD(env=env, seed=0, async_learner=False, **kwargs)
+    stop = StopAtSuccess(0.9)
+    try:
+        model.learn(18_000, callback=stop)
+    finally:
+        model.close()
+    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+
+
 SLOW_PRESET = {"n_steps": 20, "batch_size": 32, "learning_rate": 1e-3, "target_update_interval": 10}
 
 
