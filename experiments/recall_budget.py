@@ -15,13 +15,10 @@ from datetime import date
 from pathlib import Path
 
 import torch as th
-import yaml
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from helpers import RecallEnv, StopAtSuccess  # noqa: E402
+from helpers import StopAtSuccess, small_budget_recall_model  # noqa: E402
 
 from envs.bench import machine  # noqa: E402
 from sb3_ald.ald import ALD  # noqa: E402
@@ -38,19 +35,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "experiments" / "results" / "recall_budget.json")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    preset = yaml.safe_load((ROOT / "experiments" / "ald_cpu.yml").read_text())["default"]
-    kwargs = {k: v for k, v in preset.items() if k not in ("n_envs", "n_timesteps")}
     runs = []
     for name, overrides in VARIANTS.items():
         for seed in range(args.seeds):
-            env = make_vec_env(
-                RecallEnv,
-                n_envs=preset["n_envs"],
-                seed=seed,
-                vec_env_cls=DummyVecEnv,
-                env_kwargs={"delay": 5},
-            )
-            model = ALD(env=env, seed=seed, async_learner=False, **{**kwargs, **overrides})
+            model = small_budget_recall_model(ALD, ROOT / "experiments" / "ald_cpu.yml", seed, **overrides)
             stop, began = StopAtSuccess(0.9), time.perf_counter()
             try:
                 model.learn(args.budget, callback=stop)

@@ -5,11 +5,15 @@ actor-pool tests run in other processes."""
 import os
 import threading
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import yaml
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 
 class RecallEnv(gym.Env):
@@ -106,6 +110,17 @@ class TupleActions(gym.Wrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         self.action_space = spaces.Tuple([spaces.Discrete(2), spaces.Discrete(3)])
+
+
+def small_budget_recall_model(cls, preset: Path, seed: int = 0, **overrides):
+    """`cls` (VMPO or ALD) built from the `default:` entry of an experiment file, the small-budget settings,
+    on RecallEnv with a delay of 5, the learner inline (one result per seed)."""
+    entry = yaml.safe_load(preset.read_text())["default"]
+    kwargs = {k: v for k, v in entry.items() if k not in ("n_envs", "n_timesteps")}
+    env = make_vec_env(
+        RecallEnv, n_envs=entry["n_envs"], seed=seed, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5}
+    )
+    return cls(env=env, seed=seed, async_learner=False, **{**kwargs, **overrides})
 
 
 class StopAtSuccess(BaseCallback):

@@ -3,8 +3,7 @@
 from pathlib import Path
 
 import pytest
-import yaml
-from helpers import RecallEnv, StopAtSuccess
+from helpers import RecallEnv, StopAtSuccess, small_budget_recall_model
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -25,34 +24,20 @@ def test_lstm_learns_to_recall_a_cue(async_learner):
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
 
 
-def test_the_small_budget_settings_recall_a_cue_in_a_tenth_of_the_env_steps():
-    """The `default:` entry of experiments/vmpo_cpu.yml (one rollout per batch, 10 gradient steps on it,
-    TD(lambda) targets, the duals at their own rate) reaches 0.9 here in 9-12k env steps (seeds 0, 1);
-    the same model with one gradient step per batch, as in the paper, needed 76-132k."""
-    preset = yaml.safe_load((EXPERIMENTS / "vmpo_cpu.yml").read_text())["default"]
-    kwargs = {k: v for k, v in preset.items() if k not in ("n_envs", "n_timesteps")}
-    env = make_vec_env(
-        RecallEnv, n_envs=preset["n_envs"], seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5}
-    )
-    model = VMPO(env=env, seed=0, async_learner=False, **kwargs)
-    stop = StopAtSuccess(0.9)
-    model.learn(30_000, callback=stop)
-    assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
-
-
-def test_alds_small_budget_entry_recalls_a_cue_within_18k_env_steps():
-    """ALD with the `default:` entry of experiments/ald_cpu.yml (those learner settings, an LSTM 64 actor
-    distilled from a small GTrXL at DpRL 10) reached 0.9 here in 10.6-12.6k env steps (seeds 0, 1); with one
-    gradient step per batch, as in the paper, in 19.5-21.5k (experiments/recall_budget.py)."""
-    preset = yaml.safe_load((EXPERIMENTS / "ald_cpu.yml").read_text())["default"]
-    kwargs = {k: v for k, v in preset.items() if k not in ("n_envs", "n_timesteps")}
-    env = make_vec_env(
-        RecallEnv, n_envs=preset["n_envs"], seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5}
-    )
-    model = ALD(env=env, seed=0, async_learner=False, **kwargs)
+@pytest.mark.parametrize(
+    "cls, preset, budget",
+    [(VMPO, "vmpo_cpu.yml", 30_000), (ALD, "ald_cpu.yml", 18_000)],
+    ids=["vmpo", "ald"],
+)
+def test_the_small_budget_settings_recall_a_cue_in_far_fewer_env_steps(cls, preset, budget):
+    """The `default:` entry (one rollout per batch, 10 gradient steps on it, TD(lambda) targets, the duals
+    at their own rate) reaches 0.9 here in 9-12k env steps with VMPO (seeds 0, 1; with one gradient step
+    per batch, as in the paper, 76-132k) and in 10.6-12.6k with ALD (an LSTM 64 actor distilled from a
+    small GTrXL at DpRL 10; one gradient step per batch: 19.5-21.5k, experiments/recall_budget.py)."""
+    model = small_budget_recall_model(cls, EXPERIMENTS / preset)
     stop = StopAtSuccess(0.9)
     try:
-        model.learn(18_000, callback=stop)
+        model.learn(budget, callback=stop)
     finally:
         model.close()
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
