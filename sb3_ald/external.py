@@ -157,24 +157,27 @@ def _eval_env(model: Any, config: dict[str, Any], seed: int) -> VecEnv:
     return with_training_statistics(_envs(config, 1, seed + 1000), model.get_env())
 
 
-def finished(method: str, env_id: str, seed: int, steps: int, out: Path) -> dict[str, Any] | None:
-    """The run's record if it is on disk, with its curve, and ran with today's settings."""
+def _run_of(method: str, env_id: str, seed: int, steps: int, out: Path) -> tuple[Path, dict[str, Any]]:
+    """A run's file stem and its settings (the resumption key)."""
     register_envs(env_id)
-    stem = out / "runs" / f"{env_id}_{method}_seed{seed}"
+    return out / "runs" / f"{env_id}_{method}_seed{seed}", {**settings(method, env_id), "steps": steps}
+
+
+def finished(stem: Path, config: dict[str, Any]) -> dict[str, Any] | None:
+    """The run's record if it is on disk, with its curve, and ran with these settings."""
     if not (stem.with_suffix(".json").exists() and stem.with_suffix(".csv").exists()):
         return None
     record = json.loads(stem.with_suffix(".json").read_text())
-    return record if record["config"] == {**settings(method, env_id), "steps": steps} else None
+    return record if record["config"] == config else None
 
 
 def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int = 20) -> dict[str, Any]:
     """Train and evaluate one run, or read it back if it is on disk with the same settings."""
-    record = finished(method, env_id, seed, steps, out)
+    stem, config = _run_of(method, env_id, seed, steps, out)
+    record = finished(stem, config)
     if record is not None:
         print(f"  {env_id} {method} seed {seed}: done on {record['date']}, skipped", flush=True)
         return record
-    config = {**settings(method, env_id), "steps": steps}
-    stem = out / "runs" / f"{env_id}_{method}_seed{seed}"
     model, curve = build(config, seed), _Curve()
     began = time.perf_counter()
     try:
@@ -282,7 +285,7 @@ def bench_external(
         for seed in range(seeds)
     ]
     if report:
-        records = [r for r in (finished(*job, out) for job in jobs) if r is not None]
+        records = [r for r in (finished(*_run_of(*job, out)) for job in jobs) if r is not None]
         if not records:
             raise FileNotFoundError(f"no finished run under {out / 'runs'} for these envs and methods")
     else:
