@@ -100,7 +100,8 @@ def run(
     if isinstance(kwargs.get("learning_rate"), str):  # rl-zoo3's "lin_<start>": linear decay to 0
         start = float(kwargs["learning_rate"].removeprefix("lin_"))
         kwargs = {**kwargs, "learning_rate": lambda progress: progress * start}
-    model = cls("LstmPolicy", env, seed=seed, async_learner=False, **kwargs)
+    policy = kwargs.pop("policy", "LstmPolicy")  # VMPO with "GTrXLPolicy": the ALD learner on its own
+    model = cls(policy, env, seed=seed, async_learner=False, **kwargs)
     history: list[dict[str, float]] = []
     record = model._train_stats.record
 
