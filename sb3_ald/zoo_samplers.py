@@ -13,8 +13,17 @@ from typing import Any
 import optuna
 
 
-def _suggest_vmpo(trial: optuna.Trial) -> dict[str, Any]:
-    return {
+def _suggest_vmpo(trial: optuna.Trial, n_actions: int) -> dict[str, Any]:
+    """``n_actions`` is rl-zoo3's: the action size for Box actions, else 0. A Gaussian policy's trust
+    region has a bound for its mean and one for its covariance in place of ``eps_alpha``."""
+    if n_actions > 0:
+        trust_region = {
+            "eps_alpha_mean": trial.suggest_float("eps_alpha_mean", 1e-3, 1e-1, log=True),
+            "eps_alpha_cov": trial.suggest_float("eps_alpha_cov", 1e-5, 1e-3, log=True),
+        }
+    else:
+        trust_region = {"eps_alpha": trial.suggest_float("eps_alpha", 1e-3, 3e-2, log=True)}
+    return trust_region | {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "dual_learning_rate": trial.suggest_float("dual_learning_rate", 1e-4, 3e-2, log=True),
         "n_steps": trial.suggest_categorical("n_steps", [10, 20, 40]),
@@ -22,7 +31,6 @@ def _suggest_vmpo(trial: optuna.Trial) -> dict[str, Any]:
         "n_epochs": trial.suggest_categorical("n_epochs", [1, 4, 10, 20]),
         "vtrace_lambda": trial.suggest_categorical("vtrace_lambda", [0.8, 0.9, 0.95, 1.0]),
         "eps_eta": trial.suggest_float("eps_eta", 0.01, 1.0, log=True),
-        "eps_alpha": trial.suggest_float("eps_alpha", 1e-3, 3e-2, log=True),
         "lstm_hidden_size": trial.suggest_categorical("lstm_hidden_size", [32, 64, 128]),
     }
 
@@ -37,7 +45,7 @@ def convert_vmpo_params(params: dict[str, Any]) -> dict[str, Any]:
 def sample_vmpo_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict
 ) -> dict[str, Any]:
-    return convert_vmpo_params(_suggest_vmpo(trial))
+    return convert_vmpo_params(_suggest_vmpo(trial, n_actions))
 
 
 def convert_ald_params(params: dict[str, Any]) -> dict[str, Any]:
@@ -57,7 +65,7 @@ def convert_ald_params(params: dict[str, Any]) -> dict[str, Any]:
 def sample_ald_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict
 ) -> dict[str, Any]:
-    raw = _suggest_vmpo(trial)
+    raw = _suggest_vmpo(trial, n_actions)
     raw.update(
         target_dprl=trial.suggest_categorical("target_dprl", [1.0, 2.0, 5.0, 10.0]),
         distill_value_coef=trial.suggest_categorical("distill_value_coef", [0.0, 0.1, 1.0]),

@@ -163,4 +163,54 @@ def test_optimize_samples_ald_and_vmpo_hyperparameters(tmp_path):
     assert "Number of finished trials:  2" in done.stdout
     for name in ("target_dprl", "d_model", "n_epochs", "vtrace_lambda", "eps_alpha", "lstm_hidden_size"):
         assert f"{name}:" in done.stdout, name
-    assert list((tmp_path / "ald").glob("report_IMaze-9-v0_2-trials-800-random-median_*"))
+    (report,) = (tmp_path / "ald").glob("report_IMaze-9-v0_2-trials-800-random-median_*.csv")
+    summary = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "study_summary.py"),
+            str(report),
+            "--command",
+            "the study",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    assert "2 trials: " in summary and "the study" in summary
+    assert summary.count("\n| ") == 1 + 2, summary  # the header and one row per trial
+    for name in ("target_dprl", "d_model", "learning_rate"):
+        assert f" {name} |" in summary.splitlines()[8], name
+
+
+@pytest.mark.parametrize("n_actions", [0, 1])
+def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actions):
+    """rl-zoo3 passes the action size for Box actions, else 0: a Gaussian trust region has two bounds."""
+    optuna = pytest.importorskip("optuna")
+    from sb3_ald.zoo_samplers import sample_ald_params, sample_vmpo_params
+
+    common = {
+        "learning_rate": 1e-3,
+        "dual_learning_rate": 1e-2,
+        "n_steps": 20,
+        "batch_size": 8,
+        "n_epochs": 4,
+        "vtrace_lambda": 0.8,
+        "eps_eta": 0.1,
+        "lstm_hidden_size": 64,
+    }
+    bounds = {"eps_alpha_mean": 0.05, "eps_alpha_cov": 5e-4} if n_actions else {"eps_alpha": 0.004}
+    vmpo = sample_vmpo_params(optuna.trial.FixedTrial(common | bounds), n_actions, 8, {})
+    assert vmpo == {k: v for k, v in (common | bounds).items() if k != "lstm_hidden_size"} | {
+        "policy_kwargs": {"lstm_hidden_size": 64}
+    }
+    ald_only = {"target_dprl": 2.0, "distill_value_coef": 0.0, "d_model": 64, "n_layers": 2}
+    ald = sample_ald_params(optuna.trial.FixedTrial(common | bounds | ald_only), n_actions, 8, {})
+    assert ald["learner_policy_kwargs"] == {
+        "d_model": 64,
+        "n_layers": 2,
+        "n_heads": 4,
+        "head_dim": 16,
+        "mem_len": 32,
+    }
+    assert {k: ald[k] for k in bounds} == bounds and ("eps_alpha" in ald) == (n_actions == 0)
