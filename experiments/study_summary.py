@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from collections import Counter
 from pathlib import Path
 
 
@@ -30,7 +31,8 @@ def summary(report: Path, command: str) -> str:
     with report.open() as file:
         rows = list(csv.DictReader(file))
     params = sorted(key for key in rows[0] if key.startswith("params_"))
-    states = [row["state"] for row in rows]
+    states = Counter(row["state"] for row in rows)
+    failed = len(rows) - states["COMPLETE"] - states["PRUNED"]
 
     def order(row: dict[str, str]) -> tuple[int, float]:
         done = row["state"] == "COMPLETE" and row["value"] != ""
@@ -43,8 +45,8 @@ def summary(report: Path, command: str) -> str:
         command,
         "```",
         "",
-        f"{len(rows)} trials: {states.count('COMPLETE')} completed, {states.count('PRUNED')} pruned, "
-        f"{len(rows) - states.count('COMPLETE') - states.count('PRUNED')} failed. The value is rl-zoo3's "
+        f"{len(rows)} trials: {states['COMPLETE']} completed, {states['PRUNED']} pruned, {failed} failed. "
+        "The value is rl-zoo3's "
         "objective: the mean return of the trial's last evaluation (for a pruned trial, where it stopped).",
         "",
         "| "
