@@ -151,7 +151,7 @@ FIGURES = {
     ),
 }
 # Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size and
-# alpha_V. The study ran at alpha_V 0.1, the preset's value then; its last line is today's preset.
+# alpha_V. The study ran at alpha_V 0.1, the preset's value then; from its "alpha_V 0" line on: the preset.
 _V = 0.1
 _LAG = (
     _ald("ald-kl1", "learner KL 1", learner_kl_coef=1.0, distill_value_coef=_V),
@@ -174,6 +174,8 @@ _LAG = (
     _ald("ald-kl1-ka1", "KL 1, K_A 1", learner_kl_coef=1.0, actor_update_interval=1, distill_value_coef=_V),
     _ald("ald-lstm64", "KL 0, LSTM 64 actor", policy_kwargs={"lstm_hidden_size": 64}, distill_value_coef=_V),
     _ald("ald-value0", "KL 0, alpha_V 0 (the CPU preset)", distill_value_coef=0.0),
+    _ald("ald-value0-lstm64", "the preset, LSTM 64 actor", policy_kwargs={"lstm_hidden_size": 64}),
+    _ald("ald-value0-dprl5", "the preset, DpRL 5", target_dprl=5.0),
 )
 FIGURES["lag"] = Figure(
     "IMaze-9-v0", _LAG, (Panel("lag", "what the actor's lag depends on", tuple(s.name for s in _LAG)),)
