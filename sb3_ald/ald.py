@@ -306,8 +306,10 @@ class ALD(VMPO):
 
     def _stop_workers(self) -> None:
         self._pacer.close()  # wakes the learner and the workers wherever they wait on each other
-        self._distiller.stop()
-        super()._stop_workers()
+        try:
+            self._distiller.stop()
+        finally:  # a Ctrl-C while waiting for the distill workers still stops the learner
+            super()._stop_workers()
 
     def _check_workers(self) -> None:
         super()._check_workers()

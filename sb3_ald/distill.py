@@ -24,7 +24,7 @@ from sb3_ald.losses import (
 )
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import MetricMeans, Throughput
-from sb3_ald.sync import Pacer, SharedExclusiveLock
+from sb3_ald.sync import Pacer, SharedExclusiveLock, join_all
 
 
 class DistillError(RuntimeError):
@@ -188,9 +188,8 @@ class Distiller:
     def stop(self) -> None:
         """Stop every worker after its current step and wait for them (the pacer must be closed)."""
         self._stop.set()
-        for thread in self._threads:
-            thread.join()
-        self._threads = []
+        threads, self._threads = self._threads, []
+        join_all(threads)
 
     def check(self) -> None:
         """Re-raise a worker's exception in the caller."""

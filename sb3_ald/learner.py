@@ -16,6 +16,7 @@ from typing import Any
 
 from sb3_ald.buffers import TrajectoryAccumulator, TrajectoryBatch
 from sb3_ald.stats import Throughput
+from sb3_ald.sync import join_all
 
 _POLL_S = 0.05
 
@@ -116,12 +117,13 @@ class Learner:
     def stop(self) -> None:
         """Stop the thread after its current update and wait for it; rollouts still queued are dropped."""
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-        while not self._queue.empty():
-            self._queue.get_nowait()
-            self._queue.task_done()
+        thread, self._thread = self._thread, None
+        try:
+            join_all([] if thread is None else [thread])
+        finally:
+            while not self._queue.empty():
+                self._queue.get_nowait()
+                self._queue.task_done()
 
     def _run(self) -> None:
         try:

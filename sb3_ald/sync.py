@@ -4,13 +4,13 @@
 at a target: whoever is ahead waits on one condition variable, and is woken by the other's
 progress, never by polling. :class:`SharedExclusiveLock` lets the HOGWILD! workers update the
 actor concurrently (shared) while a save or a published snapshot sees no update half-applied
-(exclusive).
+(exclusive). :func:`join_all` waits for worker threads through a Ctrl-C.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
 
@@ -137,3 +137,22 @@ class SharedExclusiveLock:
                 if self._depth == 0:
                     self._owner = None
                     self._condition.notify_all()
+
+
+def join_all(threads: Iterable[threading.Thread]) -> None:
+    """Wait for every thread, through Ctrl-C, then raise the Ctrl-C if one came.
+
+    The threads are told to stop before this is called and do so after their current step. Leaving one
+    behind on a second Ctrl-C would let the interpreter exit while it is inside torch, which aborts the
+    process ("terminate called without an active exception").
+    """
+    interrupted: KeyboardInterrupt | None = None
+    for thread in threads:
+        while True:
+            try:
+                thread.join()
+                break
+            except KeyboardInterrupt as error:
+                interrupted = error
+    if interrupted is not None:
+        raise interrupted

@@ -612,8 +612,10 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             self._learner.drain()
 
     def _stop_workers(self) -> None:
-        self._stop_actors()
-        self._learner.stop()
+        try:
+            self._stop_actors()
+        finally:
+            self._learner.stop()
 
     def _check_workers(self) -> None:
         """Re-raise what failed in a worker thread."""

@@ -261,6 +261,25 @@ def test_close_stops_the_distill_threads():
     assert worker_threads() == []
 
 
+def test_a_ctrl_c_while_close_waits_for_a_distill_thread_still_stops_every_thread():
+    """A second Ctrl-C during cleanup once left the threads running and the process aborted at exit."""
+    model = make_ald()
+    model._start_workers()
+    distill = next(t for t in worker_threads() if t.name.startswith("sb3-ald-distill"))
+    join, calls = distill.join, []
+
+    def interrupted_once(timeout: float | None = None) -> None:
+        calls.append(timeout)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        join(timeout)
+
+    distill.join = interrupted_once
+    with pytest.raises(KeyboardInterrupt):
+        model.close()
+    assert len(calls) == 2 and worker_threads() == []
+
+
 class StopAt(BaseCallback):
     def __init__(self, at: int) -> None:
         super().__init__()

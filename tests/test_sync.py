@@ -1,4 +1,4 @@
-"""The Pacer and the SharedExclusiveLock: who waits for whom, checked by states, never by durations.
+"""The Pacer, the SharedExclusiveLock and join_all: who waits for whom, checked by states, never by durations.
 
 A thread that should be blocked is checked with a short join: a correct implementation keeps it
 blocked however loaded the machine is, so these checks cannot fail spuriously.
@@ -6,7 +6,9 @@ blocked however loaded the machine is, so these checks cannot fail spuriously.
 
 import threading
 
-from sb3_ald.sync import Pacer, SharedExclusiveLock
+import pytest
+
+from sb3_ald.sync import Pacer, SharedExclusiveLock, join_all
 
 DEADLINE_S = 10.0
 
@@ -130,3 +132,25 @@ def test_exclusive_is_reentrant_and_shared_holders_run_together():
         assert finished(thread)
     with lock.exclusive():
         pass
+
+
+class InterruptedOnce:
+    """A thread stand-in whose first join is cut short by a Ctrl-C, as a second Ctrl-C during cleanup does."""
+
+    def __init__(self) -> None:
+        self.joins = 0
+        self.joined = False
+
+    def join(self) -> None:
+        self.joins += 1
+        if self.joins == 1:
+            raise KeyboardInterrupt
+        self.joined = True
+
+
+def test_join_all_waits_for_every_thread_through_a_ctrl_c_then_raises_it():
+    threads = [InterruptedOnce(), InterruptedOnce()]
+    with pytest.raises(KeyboardInterrupt):
+        join_all(threads)
+    assert [t.joined for t in threads] == [True, True]
+    join_all([])  # nothing to wait for, nothing raised
