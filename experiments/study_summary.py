@@ -30,6 +30,8 @@ def summary(report: Path, command: str) -> str:
     """The study's trials as a markdown table, completed trials first, by value."""
     with report.open() as file:
         rows = list(csv.DictReader(file))
+    if not rows:
+        raise ValueError(f"the report {report} holds no trials (was the study stopped before its first?)")
     params = sorted(key for key in rows[0] if key.startswith("params_"))
     states = Counter(row["state"] for row in rows)
     failed = len(rows) - states["COMPLETE"] - states["PRUNED"]
@@ -69,7 +71,10 @@ def main() -> None:
     parser.add_argument("report", type=Path, help="the study's report_*.csv that rl-zoo3 wrote")
     parser.add_argument("--command", required=True, help="the command that ran the study")
     args = parser.parse_args()
-    print(summary(args.report, args.command), end="")
+    try:
+        print(summary(args.report, args.command), end="")
+    except ValueError as error:
+        parser.error(str(error))
 
 
 if __name__ == "__main__":

@@ -183,6 +183,21 @@ def test_optimize_samples_ald_and_vmpo_hyperparameters(tmp_path):
         assert f" {name} |" in summary.splitlines()[8], name
 
 
+def test_the_study_summary_names_a_report_without_trials(tmp_path):
+    import subprocess
+    import sys
+
+    report = tmp_path / "report_empty.csv"
+    report.write_text("number,value,state\n")
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "study_summary.py"), str(report), "--command", "c"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2 and f"the report {report} holds no trials" in done.stderr
+
+
 @pytest.mark.parametrize("n_actions", [0, 1])
 def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actions):
     """rl-zoo3 passes the action size for Box actions, else 0: a Gaussian trust region has two bounds."""
