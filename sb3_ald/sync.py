@@ -140,11 +140,12 @@ class SharedExclusiveLock:
 
 
 def join_all(threads: Iterable[threading.Thread]) -> None:
-    """Wait for every thread, through Ctrl-C, then raise the Ctrl-C if one came.
+    """Wait for every thread through one Ctrl-C, then raise it; a second one raises at once.
 
-    The threads are told to stop before this is called and do so after their current step. Leaving one
-    behind on a second Ctrl-C would let the interpreter exit while it is inside torch, which aborts the
-    process ("terminate called without an active exception").
+    The threads are told to stop before this is called and do so after their current step. Leaving them
+    behind on the Ctrl-C that follows the one which stopped training would let the interpreter exit while
+    they are inside torch, which aborts the process ("terminate called without an active exception");
+    a further Ctrl-C is the user insisting, so it is not held up by a worker that does not stop.
     """
     interrupted: KeyboardInterrupt | None = None
     for thread in threads:
@@ -153,6 +154,8 @@ def join_all(threads: Iterable[threading.Thread]) -> None:
                 thread.join()
                 break
             except KeyboardInterrupt as error:
+                if interrupted is not None:
+                    raise
                 interrupted = error
     if interrupted is not None:
         raise interrupted

@@ -134,23 +134,30 @@ def test_exclusive_is_reentrant_and_shared_holders_run_together():
         pass
 
 
-class InterruptedOnce:
-    """A thread stand-in whose first join is cut short by a Ctrl-C, as a second Ctrl-C during cleanup does."""
+class Interrupted:
+    """A thread stand-in whose first ``times`` joins are cut short by a Ctrl-C."""
 
-    def __init__(self) -> None:
-        self.joins = 0
+    def __init__(self, times: int = 1) -> None:
+        self.times, self.joins = times, 0
         self.joined = False
 
     def join(self) -> None:
         self.joins += 1
-        if self.joins == 1:
+        if self.joins <= self.times:
             raise KeyboardInterrupt
         self.joined = True
 
 
 def test_join_all_waits_for_every_thread_through_a_ctrl_c_then_raises_it():
-    threads = [InterruptedOnce(), InterruptedOnce()]
+    threads = [Interrupted(), Interrupted(times=0)]
     with pytest.raises(KeyboardInterrupt):
         join_all(threads)
     assert [t.joined for t in threads] == [True, True]
     join_all([])  # nothing to wait for, nothing raised
+
+
+def test_a_second_ctrl_c_while_join_all_waits_raises_at_once():
+    stuck, after = Interrupted(times=2), Interrupted(times=0)
+    with pytest.raises(KeyboardInterrupt):
+        join_all([stuck, after])
+    assert stuck.joins == 2 and not stuck.joined and after.joins == 0
