@@ -27,6 +27,7 @@ import torch as th
 from reproduce import build, hyperparams
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 import sb3_ald  # noqa: F401 (registers the envs)
@@ -37,18 +38,15 @@ RESULTS = Path(__file__).resolve().parent / "results" / ENV
 
 
 def success_rate(policy: Any, env: VecEnv) -> float:
-    """Play one episode in each of ``env``'s envs with actions sampled from ``policy``."""
-    n = env.num_envs
-    obs, state, starts = env.reset(), None, np.ones(n, dtype=bool)
-    outcome: list[float | None] = [None] * n
-    while any(o is None for o in outcome):
-        actions, state = policy.predict(obs, state=state, episode_start=starts, deterministic=False)
-        obs, _, dones, infos = env.step(actions)
-        for i in np.flatnonzero(dones):
-            if outcome[i] is None:
-                outcome[i] = float(infos[i].get("is_success", False))
-        starts = dones
-    return float(np.mean(outcome))
+    """One episode in each of ``env``'s envs, actions sampled from ``policy``: the share that succeeded."""
+    successes: list[float] = []
+
+    def keep(local: dict[str, Any], _: dict[str, Any]) -> None:
+        if local["done"]:
+            successes.append(float(local["info"].get("is_success", False)))
+
+    evaluate_policy(policy, env, n_eval_episodes=env.num_envs, deterministic=False, callback=keep)
+    return float(np.mean(successes))
 
 
 class Probe(BaseCallback):
