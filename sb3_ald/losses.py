@@ -197,6 +197,7 @@ def vmpo_loss(
     eps_alpha: float | Sequence[float] = 0.004,
     top_fraction: float = 0.5,
     mask: th.Tensor | None = None,
+    log_weights: th.Tensor | None = None,
 ) -> VMPOLoss:
     """V-MPO loss (Song et al. 2019) for any ``ActionDistribution``.
 
@@ -213,6 +214,12 @@ def vmpo_loss(
     ``eta = softplus(eta_param) + ETA_EPSILON`` and ``alpha = softplus(alpha_param)``;
     ``alpha_param`` is ``[K]``, or a scalar when K = 1, and ``eps_alpha`` is one float for every
     part or K floats. Use ``inverse_softplus`` to pick initial parameters.
+
+    ``log_weights`` (leading shape, detached) are log importance weights of the samples' actions, for
+    samples drawn by another policy than the one the trust region holds to: they enter the E-step as
+    ``psi = softmax(A / eta + log_w)`` and the temperature loss as ``log(mean(w * exp(A / eta)))``, so the
+    non-parametric target is ``pi_target * exp(A / eta)`` rather than the behaviour's (MPO's off-policy
+    form). The top-k selection stays by advantage.
     """
     n_parts = len(dist.trust_region_names)
     eps_alphas = list(eps_alpha) if isinstance(eps_alpha, Sequence) else [float(eps_alpha)] * n_parts
@@ -248,6 +255,10 @@ def vmpo_loss(
         )
     if mask is not None and mask.shape != batch_shape:
         raise ValueError(f"mask shape {tuple(mask.shape)} != logits batch shape {tuple(batch_shape)}")
+    if log_weights is not None and log_weights.shape != batch_shape:
+        raise ValueError(
+            f"log_weights shape {tuple(log_weights.shape)} != logits batch shape {tuple(batch_shape)}"
+        )
 
     logits = logits.reshape(-1, dist.n_params)
     target_logits = target_logits.reshape(-1, dist.n_params).detach()
@@ -267,16 +278,19 @@ def vmpo_loss(
     ranked = th.where(valid, advantages, th.full_like(advantages, -math.inf))
     top_idx = th.topk(ranked, n_top, sorted=False).indices
     top_adv = advantages[top_idx]
+    top_log_w = th.zeros_like(top_adv) if log_weights is None else log_weights.reshape(-1)[top_idx].detach()
 
     log_probs = dist.log_prob(logits[top_idx], actions[top_idx])
-    psi = th.softmax(top_adv / eta.detach(), dim=0)
+    psi = th.softmax(top_adv / eta.detach() + top_log_w, dim=0)
     policy_loss = -(psi * log_probs).sum()
 
     # eta * log(mean(exp(A / eta))) == max(A) + eta * (logsumexp((A - max(A)) / eta) - log(n)):
     # the centred form keeps both the value and its gradient into eta well conditioned.
     max_adv = top_adv.max()
     eta_loss = (
-        eta * eps_eta + max_adv + eta * (th.logsumexp((top_adv - max_adv) / eta, dim=0) - math.log(n_top))
+        eta * eps_eta
+        + max_adv
+        + eta * (th.logsumexp((top_adv - max_adv) / eta + top_log_w, dim=0) - math.log(n_top))
     )
 
     if mask is not None:  # masked rows may hold anything: keep them out of the graph

@@ -142,6 +142,9 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         bootstraps each step's target only at the end of the trajectory (n-step returns up to T_U);
         less mixes in shorter returns, TD(lambda)-style, whose lower variance small budgets need (as
         PPO's GAE lambda).
+    :param estep_importance_weights: weight V-MPO's E-step by ``min(1, pi_target / pi_behaviour)`` (with
+        V-trace): the fitted target is then the target network's policy reweighted by the advantages, not
+        the behaviour policy's. For ALD, whose behaviour policy is the actor that trails its learner.
     :param dual_learning_rate: Adam's learning rate for the duals eta and alpha; None: ``learning_rate``
         (the paper's). A few thousand updates (small budgets) move them too little at the model's rate for
         the temperature to follow the advantages' scale, as acme's MPO agents give the duals their own rate.
@@ -185,6 +188,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
     # what models saved before these settings existed load with
     vtrace_lambda: float = 1.0
     dual_learning_rate: float | None = None
+    estep_importance_weights: bool = False
 
     def __init__(
         self,
@@ -200,6 +204,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         n_epochs: int = 1,
         use_vtrace: bool = True,
         vtrace_lambda: float = 1.0,
+        estep_importance_weights: bool = False,
         dual_learning_rate: float | None = None,
         initial_eta: float = 1.0,
         initial_alpha: float = 1.0,
@@ -319,6 +324,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self.n_epochs = n_epochs
         self.use_vtrace = use_vtrace
         self.vtrace_lambda = vtrace_lambda
+        self.estep_importance_weights = estep_importance_weights
         self.dual_learning_rate = dual_learning_rate
         self.initial_eta = initial_eta
         self.initial_alpha = initial_alpha
@@ -858,6 +864,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             eps_eta=self.eps_eta,
             eps_alpha=self._trust_region_eps(),
             top_fraction=self.top_fraction,
+            log_weights=self._estep_log_weights(target_log_probs, behaviour_log_probs),
         )
         value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
         stats = {
@@ -880,6 +887,14 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             loss = loss + regulariser[0]
             stats.update(regulariser[1])
         return loss, returns.vs, stats
+
+    def _estep_log_weights(
+        self, target_log_probs: th.Tensor, behaviour_log_probs: th.Tensor
+    ) -> th.Tensor | None:
+        """log min(1, pi_target / pi_behaviour) per sample when the E-step is importance-weighted."""
+        if not self.estep_importance_weights:
+            return None
+        return th.clamp(target_log_probs - behaviour_log_probs, max=0.0)
 
     def _learner_update(self, batch: TrajectoryBatch) -> None:
         """``n_epochs`` gradient steps on the batch; PopArt's statistics take its targets once."""

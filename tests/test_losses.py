@@ -292,6 +292,25 @@ def test_vmpo_hand_computed_values():
     assert th.allclose(out.total, expected_total)
 
 
+def test_vmpo_importance_weights_enter_the_e_step_by_hand():
+    # samples 1 (A=3) and 3 (A=2) are still the top half: the weights do not change the selection
+    log_w = th.tensor([math.log(0.1), 0.0, math.log(0.1), -1.0])
+    out, *_ = vmpo_example(log_weights=log_w)
+    assert out.selected.tolist() == [False, True, False, True]
+    # psi = softmax([3 + 0, 2 - 1]) = [e^2, 1] / (e^2 + 1)
+    psi = (E**2 / (E**2 + 1), 1 / (E**2 + 1))
+    assert th.allclose(out.weights, th.tensor([0.0, psi[0], 0.0, psi[1]]))
+    assert math.isclose(out.policy_loss.item(), -(psi[0] * LOG_075 + psi[1] * LOG_025), rel_tol=1e-5)
+    # eta * eps_eta + eta * log(mean(w * exp(A / eta))) = 0.1 + log((e^3 + e^-1 e^2) / 2)
+    assert math.isclose(out.eta_loss.item(), 0.1 + math.log((E**3 + E) / 2), rel_tol=1e-5)
+    # zero log weights are the plain E-step
+    plain, *_ = vmpo_example()
+    unit, *_ = vmpo_example(log_weights=th.zeros(4))
+    assert th.allclose(plain.total, unit.total)
+    with pytest.raises(ValueError, match="log_weights shape"):
+        vmpo_example(log_weights=th.zeros(3))
+
+
 def test_vmpo_dual_gradients_by_hand():
     out, logits, _, eta_param, alpha_param = vmpo_example()
     (g_eta,) = th.autograd.grad(out.eta_loss, eta_param)

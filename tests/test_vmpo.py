@@ -1,6 +1,7 @@
 """VMPO follows SB3's algorithm contract, with the learner in a thread or inline."""
 
 import csv
+import dataclasses
 import multiprocessing
 
 import gymnasium as gym
@@ -65,6 +66,25 @@ def test_n_epochs_takes_that_many_steps_on_each_batch_and_popart_sees_it_once():
     assert one.policy.value_net.count == three.policy.value_net.count == 1
     th.testing.assert_close(one.policy.value_net.mu, three.policy.value_net.mu)
     assert not th.equal(flat_params(one), flat_params(three))  # two more steps on the same batch
+
+
+def test_importance_weighted_e_step_reweights_only_where_the_target_differs_from_the_behaviour():
+    plain, weighted = (
+        make_model(async_learner=False),
+        make_model(async_learner=False, estep_importance_weights=True),
+    )
+    _, callback = plain._setup_learn(1000, None, True, "run", False)
+    rollout = plain._prepare(plain.collect_rollouts(plain.env, callback, plain.n_steps))
+    # the acting copy is the target network (its runner pass agrees up to float rounding)
+    th.testing.assert_close(rollout.target_logits, rollout.behaviour_logits)
+    # on-policy the weights are all 1: the same E-step
+    assert weighted._learner_loss(rollout)[2] == pytest.approx(plain._learner_loss(rollout)[2], rel=1e-5)
+    # a target that has moved away from the behaviour reweights the top half (and nothing else)
+    noise = th.randn(rollout.target_logits.shape, generator=th.Generator().manual_seed(0))
+    moved = dataclasses.replace(rollout, target_logits=rollout.target_logits + noise)
+    plain_stats, weighted_stats = plain._learner_loss(moved)[2], weighted._learner_loss(moved)[2]
+    assert weighted_stats["train/top_ess"] < plain_stats["train/top_ess"]
+    assert weighted_stats["train/value_loss"] == plain_stats["train/value_loss"]
 
 
 def test_synchronous_learning_is_deterministic():
