@@ -14,7 +14,8 @@ Figures (CPU preset, three seeds; ``--seeds`` and ``--steps`` change that):
 - ``3``: distillation ablations on I-Maze 15: DpRL in {1, 2, 5, 10}, and HOGWILD! (N_D in {1, 2, 4}
   distill threads) at equal DpRL 5;
 - ``lag`` (not in ``all``): why ALD's actor needs more env steps than the GTrXL, on I-Maze 9: the
-  learner-side KL coefficient, the replay size, K_A and the actor's size.
+  learner-side KL coefficient, the replay size, K_A, the actor's size, the distill batch, the actor's
+  learning rate, an importance-weighted E-step, and two learner epochs per batch (ALD's and the GTrXL's).
 
 Runs go one after the other, so wall-clock times are comparable, into ``experiments/results/<env>/`` (or
 ``<env>-<actors>`` with an actor pool; ``--out`` moves that root): one CSV per run (env steps, wall
@@ -150,8 +151,9 @@ FIGURES = {
         ),
     ),
 }
-# Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size and
-# alpha_V. The study ran at alpha_V 0.1, the preset's value then; from its "alpha_V 0" line on: the preset.
+# Why the distilled actor lags the GTrXL, on I-Maze 9: the learner-side KL, replay size, K_A, actor size,
+# alpha_V, the distill batch, the actor's learning rate and the learner's E-step. The study ran at alpha_V
+# 0.1, the preset's value then, up to its "alpha_V 0" line (today's preset); _LAG_PRESET changes one setting.
 _V = 0.1
 _LAG = (
     _ald("ald-kl1", "learner KL 1", learner_kl_coef=1.0, distill_value_coef=_V),
@@ -174,11 +176,31 @@ _LAG = (
     _ald("ald-kl1-ka1", "KL 1, K_A 1", learner_kl_coef=1.0, actor_update_interval=1, distill_value_coef=_V),
     _ald("ald-lstm64", "KL 0, LSTM 64 actor", policy_kwargs={"lstm_hidden_size": 64}, distill_value_coef=_V),
     _ald("ald-value0", "KL 0, alpha_V 0 (the CPU preset)", distill_value_coef=0.0),
+)
+# One change each to today's preset.
+_LAG_PRESET = (
     _ald("ald-value0-lstm64", "the preset, LSTM 64 actor", policy_kwargs={"lstm_hidden_size": 64}),
     _ald("ald-value0-dprl5", "the preset, DpRL 5", target_dprl=5.0),
+    _ald("ald-value0-db16", "the preset, distill batch 16", distill_batch_size=16),
+    _ald("ald-value0-db64", "the preset, distill batch 64", distill_batch_size=64),
+    _ald("ald-value0-dlr5e-4", "the preset, actor lr 5e-4", distill_learning_rate=5e-4),
+    _ald("ald-value0-dlr2e-3", "the preset, actor lr 2e-3", distill_learning_rate=2e-3),
+    _ald("ald-value0-estep", "the preset, importance-weighted E-step", estep_importance_weights=True),
+)
+# Two gradient steps per batch for the learner, ALD's and the GTrXL baseline's.
+_EPOCHS = (
+    _ald("ald-value0-epochs2", "ALD, 2 epochs", n_epochs=2),
+    Setting("vmpo-gtrxl", "vmpo-gtrxl", "GTrXL"),
+    Setting("vmpo-gtrxl-epochs2", "vmpo-gtrxl", "GTrXL, 2 epochs", {"n_epochs": 2}),
 )
 FIGURES["lag"] = Figure(
-    "IMaze-9-v0", _LAG, (Panel("lag", "what the actor's lag depends on", tuple(s.name for s in _LAG)),)
+    "IMaze-9-v0",
+    _LAG + _LAG_PRESET + _EPOCHS,
+    (
+        Panel("lag", "what the actor's lag depends on", tuple(s.name for s in _LAG)),
+        Panel("lag_preset", "one change to the preset", ("ald-value0", *(s.name for s in _LAG_PRESET))),
+        Panel("epochs", "two learner epochs per batch", ("ald-value0", *(s.name for s in _EPOCHS))),
+    ),
 )
 ORDER = ("4", "5", "6", "3")  # figure 3 last: it shares its ALD runs with figure 5's
 
@@ -488,7 +510,7 @@ def plot(
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel)
             if ax.get_legend_handles_labels()[0]:
-                ax.legend()
+                ax.legend(fontsize="small")
     fig.suptitle(title)
     fig.tight_layout()
     stem = "comparison" if panel.name == "table" else panel.name
