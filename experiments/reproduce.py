@@ -186,6 +186,7 @@ _LAG_PRESET = (
     _ald("ald-value0-dlr5e-4", "the preset, actor lr 5e-4", distill_learning_rate=5e-4),
     _ald("ald-value0-dlr2e-3", "the preset, actor lr 2e-3", distill_learning_rate=2e-3),
     _ald("ald-value0-estep", "the preset, importance-weighted E-step", estep_importance_weights=True),
+    _ald("ald-value0-novtrace", "the preset, n-step returns (no V-trace)", use_vtrace=False),
 )
 # Two gradient steps per batch for the learner, ALD's and the GTrXL baseline's.
 _EPOCHS = (
