@@ -3,7 +3,8 @@
     PYTHONPATH=. python experiments/smallbudget.py --algo vmpo --env CartPoleNoVel-v1 --steps 100000 \
         --seed 0 --kwargs '{"n_epochs": 10}'
 
-Runs the learner inline (``async_learner=False``) over a DummyVecEnv, so one seed gives one result.
+Runs the learner inline (``async_learner=False``) over a DummyVecEnv (behind the preset entry's
+``env_wrapper``, else the one the benchmarks give the env), so one seed gives one result.
 Prints one JSON line: mean training return of the last 100 episodes, deterministic (and stochastic)
 evaluation over 20 episodes, seconds, and the learner's diagnostics (eta, alpha, KL, value loss,
 advantage std, effective sample size of the top-half weights) averaged over the first, middle and
@@ -20,12 +21,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import yaml
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
-from sb3_ald.external import ppo_lstm_settings, with_training_statistics
+from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, register_envs, with_training_statistics
 
 try:
     from sb3_contrib import RecurrentPPO
@@ -44,13 +44,6 @@ DIAGNOSTICS = (
     "distill_policy_kl",
     "distill_value_loss",
 )
-
-
-def _register() -> None:
-    try:
-        import rl_zoo3.import_envs  # noqa: F401 (registers CartPoleNoVel-v1 and friends)
-    except ImportError:
-        pass
 
 
 def _preset(algo: str, env_id: str, preset: str | None) -> dict[str, Any]:
@@ -77,11 +70,13 @@ def run(
 ) -> dict:
     """Train one model and evaluate it; ``normalize`` wraps the envs in VecNormalize (observations
     only, as rl-zoo3's ``normalize: true`` entries do for on-policy algorithms' obs)."""
-    _register()
+    if env_id not in gym.registry:
+        register_envs(env_id)
     n_envs = kwargs.pop("n_envs", 8)
+    wrapper = kwargs.pop("env_wrapper", WRAPPERS.get(env_id))  # a preset's, else what the benchmark needs
     if algo == "ppo_lstm":
         kwargs, normalize = zoo_ppo_lstm(env_id)
-    env = make_vec_env(env_id, n_envs=n_envs, seed=seed, vec_env_cls=DummyVecEnv)
+    env = make_envs(env_id, wrapper, n_envs, seed)
     if normalize:  # rl-zoo3's `normalize: true` scales RecurrentPPO's rewards too
         reward = algo == "ppo_lstm"
         env = VecNormalize(env, norm_obs=True, norm_reward=reward, gamma=kwargs.get("gamma", 0.99))
@@ -89,7 +84,7 @@ def run(
         model = RecurrentPPO("MlpLstmPolicy", env, seed=seed, **kwargs)
         began = time.perf_counter()
         model.learn(steps)
-        return _evaluate(model, env, env_id, seed, n_eval, time.perf_counter() - began) | {
+        return _evaluate(model, env, env_id, wrapper, seed, n_eval, time.perf_counter() - began) | {
             "algo": algo,
             "steps": steps,
             "kwargs": "rl-zoo3 ppo_lstm.yml",
@@ -123,11 +118,13 @@ def run(
     model.learn(steps)
     seconds = time.perf_counter() - began
     result: dict[str, Any] = {"algo": algo, "steps": steps, "kwargs": shown, "normalize": normalize}
-    result |= _evaluate(model, env, env_id, seed, n_eval, seconds)
+    result |= _evaluate(model, env, env_id, wrapper, seed, n_eval, seconds)
     result["updates"] = len(history)
     result["diagnostics"] = _phases(history)
     if algo == "ald":  # the learner never acts in training; how good is what the actor is distilled from?
-        learner, _ = evaluate_policy(model.learner, _eval_env(env, env_id, seed), n_eval, deterministic=True)
+        learner, _ = evaluate_policy(
+            model.learner, _eval_env(env, env_id, wrapper, seed), n_eval, deterministic=True
+        )
         result["eval_learner_deterministic"] = round(float(learner), 1)
         result["diagnostics"].update(_phases(distill_history))
         result["distill_steps"] = len(distill_history)
@@ -135,11 +132,13 @@ def run(
     return result
 
 
-def _evaluate(model: Any, env: Any, env_id: str, seed: int, n_eval: int, seconds: float) -> dict[str, Any]:
+def _evaluate(
+    model: Any, env: Any, env_id: str, wrapper: str | None, seed: int, n_eval: int, seconds: float
+) -> dict[str, Any]:
     """Training return of the last 100 episodes, and deterministic and stochastic evaluation."""
     buffer = model.ep_info_buffer
     train_return = float(np.mean([info["r"] for info in buffer])) if buffer else 0.0
-    eval_env = _eval_env(env, env_id, seed)
+    eval_env = _eval_env(env, env_id, wrapper, seed)
     det, det_std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
     sto, _ = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=False)
     eval_env.close()
@@ -154,11 +153,9 @@ def _evaluate(model: Any, env: Any, env_id: str, seed: int, n_eval: int, seconds
     }
 
 
-def _eval_env(env: Any, env_id: str, seed: int) -> Any:
+def _eval_env(env: Any, env_id: str, wrapper: str | None, seed: int) -> Any:
     """One env, seeded apart from training; with the training envs' observation statistics, frozen."""
-    return with_training_statistics(
-        make_vec_env(env_id, n_envs=1, seed=seed + 1000, vec_env_cls=DummyVecEnv), env
-    )
+    return with_training_statistics(make_envs(env_id, wrapper, 1, seed + 1000), env)
 
 
 def _phases(history: list[dict[str, float]]) -> dict[str, list[float]]:

@@ -112,20 +112,21 @@ def settings(method: str, env_id: str) -> dict[str, Any]:
     return json.loads(json.dumps({**config, "n_envs": n_envs}, default=str))
 
 
-def _envs(config: dict[str, Any], n_envs: int, seed: int) -> VecEnv:
-    wrapper = None
-    if config["wrapper"] is not None:
+def make_envs(env_id: str, wrapper: str | None, n_envs: int, seed: int) -> VecEnv:
+    """``n_envs`` envs in a DummyVecEnv, each behind ``wrapper`` (rl-zoo3's ``env_wrapper`` syntax)."""
+    wrapper_class = None
+    if wrapper is not None:
         from rl_zoo3.utils import get_wrapper_class
 
-        wrapper = get_wrapper_class({"env_wrapper": config["wrapper"]})
+        wrapper_class = get_wrapper_class({"env_wrapper": wrapper})
     return make_vec_env(
-        config["env"], n_envs=n_envs, seed=seed, wrapper_class=wrapper, vec_env_cls=DummyVecEnv
+        env_id, n_envs=n_envs, seed=seed, wrapper_class=wrapper_class, vec_env_cls=DummyVecEnv
     )
 
 
 def build(config: dict[str, Any], seed: int) -> Any:
     """The model of a run: its envs (wrapped and normalised as the settings say) and the algorithm."""
-    env = _envs(config, config["n_envs"], seed)
+    env = make_envs(config["env"], config["wrapper"], config["n_envs"], seed)
     if config["normalize"] is not None:
         env = VecNormalize(env, **config["normalize"])
     if config["method"] == "ppo_lstm":
@@ -154,7 +155,9 @@ def with_training_statistics(env: VecEnv, train_env: VecEnv) -> VecEnv:
 
 def _eval_env(model: Any, config: dict[str, Any], seed: int) -> VecEnv:
     """One env seeded apart from training, with the training observation statistics, frozen."""
-    return with_training_statistics(_envs(config, 1, seed + 1000), model.get_env())
+    return with_training_statistics(
+        make_envs(config["env"], config["wrapper"], 1, seed + 1000), model.get_env()
+    )
 
 
 def _run_of(method: str, env_id: str, seed: int, steps: int, out: Path) -> tuple[Path, dict[str, Any]]:
