@@ -10,7 +10,9 @@ the last 20 training episodes), ``summary.json`` (final training return and dete
 mean and std over seeds, wall seconds, the machine and date) and ``curves.png``.
 
 Our methods use a Gaussian policy (state-independent log std) and V-MPO's decoupled trust region;
-RecurrentPPO runs rl-zoo3's tuned ``ppo_lstm.yml`` entry for the env (VecNormalize included).
+RecurrentPPO runs rl-zoo3's tuned ``ppo_lstm.yml`` entry for the env (VecNormalize included), which
+explores with gSDE (noise that depends on the state and is resampled every 4 steps); ``recurrent-ppo-nosde``
+is the same entry with SB3's state-independent Gaussian noise, as our policies explore.
 """
 
 from __future__ import annotations
@@ -88,7 +90,7 @@ def build(method: str, env_id: str, seed: int) -> Any:
             seed=seed,
             **OURS,
         )
-    if method == "recurrent-ppo":
+    if method in ("recurrent-ppo", "recurrent-ppo-nosde"):
         from sb3_contrib import RecurrentPPO
         from torch import nn
 
@@ -103,7 +105,7 @@ def build(method: str, env_id: str, seed: int) -> Any:
             ent_coef=0.0,
             learning_rate=1e-3,
             clip_range=0.2,
-            use_sde=True,
+            use_sde=method == "recurrent-ppo",  # -nosde: i.i.d. Gaussian noise, as our policies explore
             sde_sample_freq=4,
             policy_kwargs=dict(
                 ortho_init=False,
@@ -118,7 +120,7 @@ def build(method: str, env_id: str, seed: int) -> Any:
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
-METHODS = ("random", "vmpo-lstm", "ald", "recurrent-ppo")
+METHODS = ("random", "vmpo-lstm", "ald", "recurrent-ppo", "recurrent-ppo-nosde")
 
 
 def random_returns(env_id: str, episodes: int, seed: int) -> list[float]:
