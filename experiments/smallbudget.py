@@ -36,6 +36,10 @@ DIAGNOSTICS = (
     "eta",
     "alpha",
     "kl",
+    "alpha_mean",  # a Gaussian's trust region has a mean and a covariance part
+    "kl_mean",
+    "alpha_cov",
+    "kl_cov",
     "value_loss",
     "advantage_std",
     "top_ess",
