@@ -142,9 +142,10 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         bootstraps each step's target only at the end of the trajectory (n-step returns up to T_U);
         less mixes in shorter returns, TD(lambda)-style, whose lower variance small budgets need (as
         PPO's GAE lambda).
-    :param estep_importance_weights: weight V-MPO's E-step by ``min(1, pi_target / pi_behaviour)`` (with
-        V-trace): the fitted target is then the target network's policy reweighted by the advantages, not
-        the behaviour policy's. For ALD, whose behaviour policy is the actor that trails its learner.
+    :param estep_importance_weights: weight V-MPO's E-step by ``min(1, pi_target / pi_behaviour)``, where
+        the runner pass gives pi_target (with V-trace, and always in ALD): the fitted target is then the
+        target network's policy reweighted by the advantages, not the behaviour policy's. For ALD, whose
+        behaviour policy is the actor that trails its learner (on I-Maze 9 it changed nothing).
     :param dual_learning_rate: Adam's learning rate for the duals eta and alpha; None: ``learning_rate``
         (the paper's). A few thousand updates (small budgets) move them too little at the model's rate for
         the temperature to follow the advantages' scale, as acme's MPO agents give the duals their own rate.
