@@ -278,20 +278,19 @@ def vmpo_loss(
     ranked = th.where(valid, advantages, th.full_like(advantages, -math.inf))
     top_idx = th.topk(ranked, n_top, sorted=False).indices
     top_adv = advantages[top_idx]
-    top_log_w = th.zeros_like(top_adv) if log_weights is None else log_weights.reshape(-1)[top_idx].detach()
-
-    log_probs = dist.log_prob(logits[top_idx], actions[top_idx])
-    psi = th.softmax(top_adv / eta.detach() + top_log_w, dim=0)
-    policy_loss = -(psi * log_probs).sum()
-
     # eta * log(mean(exp(A / eta))) == max(A) + eta * (logsumexp((A - max(A)) / eta) - log(n)):
     # the centred form keeps both the value and its gradient into eta well conditioned.
     max_adv = top_adv.max()
-    eta_loss = (
-        eta * eps_eta
-        + max_adv
-        + eta * (th.logsumexp((top_adv - max_adv) / eta + top_log_w, dim=0) - math.log(n_top))
-    )
+    scaled, centred = top_adv / eta.detach(), (top_adv - max_adv) / eta
+    if log_weights is not None:  # the off-policy E-step tilts both by log w; plain V-MPO adds nothing
+        top_log_w = log_weights.reshape(-1)[top_idx].detach()
+        scaled, centred = scaled + top_log_w, centred + top_log_w
+
+    log_probs = dist.log_prob(logits[top_idx], actions[top_idx])
+    psi = th.softmax(scaled, dim=0)
+    policy_loss = -(psi * log_probs).sum()
+
+    eta_loss = eta * eps_eta + max_adv + eta * (th.logsumexp(centred, dim=0) - math.log(n_top))
 
     if mask is not None:  # masked rows may hold anything: keep them out of the graph
         target_logits, logits = target_logits[valid], logits[valid]
