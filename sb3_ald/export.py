@@ -1,11 +1,12 @@
 """Export the deployable actor: ``python -m sb3_ald.export MODEL.zip OUT --format numpy|onnx|torchscript``.
 
 The file holds the acting model alone (observation preprocessing, the LSTM, the policy head and,
-where the actor has one, its value head) with its spaces and state shapes as JSON metadata, and
-:mod:`sb3_ald.runtime` runs it without the training code: ``numpy`` as an ``.npz`` that numpy alone
-reads, ``onnx`` as one step of the actor (obs, h, c -> params, h', c', value) for onnxruntime,
-``torchscript`` as the same step traced by ``torch.jit``. The model is any saved ALD or VMPO whose
-acting policy is an LSTM (``LstmPolicy``, or ``AsymmetricPolicy``, whose GTrXL critic stays behind).
+where the actor has one, its value head, each with its ``net_arch`` hidden layers) with its spaces
+and state shapes as JSON metadata, and :mod:`sb3_ald.runtime` runs it without the training code:
+``numpy`` as an ``.npz`` that numpy alone reads, ``onnx`` as one step of the actor (obs, h, c ->
+params, h', c', value) for onnxruntime, ``torchscript`` as the same step traced by ``torch.jit``.
+The model is any saved ALD or VMPO whose acting policy is an LSTM (``LstmPolicy``, or
+``AsymmetricPolicy``, whose GTrXL critic stays behind).
 """
 
 from __future__ import annotations
@@ -99,13 +100,33 @@ def actor_metadata(policy: RecurrentSequencePolicy, with_value: bool = True) -> 
         "n_params": policy.action_dist.n_params,
         "has_value": with_value,
         "popart_eps": policy.value_net.eps,
+        # hidden layers between the LSTM and each head (net_arch), each followed by `activation`
+        "head_layers": policy._head_layers,
+        "activation": NUMPY_ACTIVATIONS.get(policy.activation_fn),
     }
+
+
+#: The activations after net_arch's hidden layers that the numpy runtime knows, by the name it reads.
+NUMPY_ACTIVATIONS: dict[type[nn.Module], str] = {nn.Tanh: "tanh", nn.ReLU: "relu"}
+
+
+def _mlp_names(mlp: nn.Sequential | None, prefix: str) -> list[str]:
+    if mlp is None:
+        return []
+    linear = [i for i, layer in enumerate(mlp) if isinstance(layer, nn.Linear)]
+    return [f"{prefix}.{i}.{name}" for i in linear for name in ("weight", "bias")]
 
 
 def numpy_supports(policy: RecurrentSequencePolicy) -> str | None:
     """None if the numpy runtime can run this actor, else why not."""
     if not isinstance(policy, LstmPolicy):
         return f"{type(policy).__name__} is not an LSTM actor"
+    has_layers = policy.policy_mlp is not None or policy.value_mlp is not None
+    if has_layers and policy.activation_fn not in NUMPY_ACTIVATIONS:
+        return (
+            f"the numpy runtime runs net_arch's hidden layers with {sorted(NUMPY_ACTIVATIONS.values())} "
+            f"only, not {policy.activation_fn.__name__} (use --format onnx or torchscript)"
+        )
     extractor = policy.features_extractor
     if type(extractor) is FlattenExtractor:
         return None
@@ -122,8 +143,10 @@ def numpy_supports(policy: RecurrentSequencePolicy) -> str | None:
 def numpy_arrays(policy: RecurrentSequencePolicy, with_value: bool = True) -> dict[str, np.ndarray]:
     """The actor's weights, by state-dict name, as float32 numpy arrays."""
     names = ["lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0"]
+    names += _mlp_names(policy.policy_mlp, "policy_mlp")
     names += ["action_net.weight", "action_net.bias"] + (["log_std"] if policy.log_std is not None else [])
     if with_value:
+        names += _mlp_names(policy.value_mlp, "value_mlp")
         names += ["value_net.linear.weight", "value_net.linear.bias", "value_net.mu", "value_net.nu"]
     state = policy.state_dict()
     return {name: state[name].detach().cpu().numpy().astype(np.float32) for name in names}
@@ -148,7 +171,7 @@ class ActorStep(nn.Module):
         params, (h, c) = self.policy.act(obs, None, (h[None], c[None]))
         if not self.with_value:
             return params, h[0], c[0]
-        value = self.policy.value_net.unnormalise(self.policy.value_net(h[0]))
+        value = self.policy.value_net.unnormalise(self.policy.value_head(h[0]))
         return params, h[0], c[0], value
 
 

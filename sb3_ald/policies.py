@@ -34,6 +34,7 @@ from stable_baselines3.common.torch_layers import (
     CombinedExtractor,
     FlattenExtractor,
     NatureCNN,
+    create_mlp,
 )
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
@@ -126,6 +127,26 @@ def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
     return state[0] * keep, state[1] * keep
 
 
+def head_layers(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, list[int]]:
+    """SB3's ``net_arch`` as the hidden widths before each head: ``{"pi": [...], "vf": [...]}``."""
+    if net_arch is None:
+        return {"pi": [], "vf": []}
+    if isinstance(net_arch, dict):
+        unknown = set(net_arch) - {"pi", "vf"}
+        if unknown:
+            raise ValueError(f"net_arch's keys must be 'pi' and 'vf', got {sorted(unknown)}")
+        layers = {head: list(net_arch.get(head, [])) for head in ("pi", "vf")}
+    elif isinstance(net_arch, (list, tuple)):
+        layers = {"pi": list(net_arch), "vf": list(net_arch)}
+    else:
+        raise ValueError(f"net_arch must be a list of widths or dict(pi=[...], vf=[...]), got {net_arch!r}")
+    for head, widths in layers.items():
+        if not all(isinstance(w, (int, np.integer)) and not isinstance(w, bool) and w >= 1 for w in widths):
+            raise ValueError(f"net_arch's {head} widths must be integers >= 1, got {widths!r}")
+        layers[head] = [int(w) for w in widths]
+    return layers
+
+
 class RecurrentSequencePolicy(BasePolicy):
     """Base of the three policies: features extractor, PopArt value head, SB3's ``predict``.
 
@@ -140,6 +161,10 @@ class RecurrentSequencePolicy(BasePolicy):
     :param log_std_init: initial log standard deviation of a Box action space's Gaussian.
     :param state_dependent_std: a Box action space's log std comes from the head (per state) rather
         than from one learned vector.
+    :param net_arch: hidden layers between the model's output and its heads, as SB3's ``net_arch``: a
+        list of widths for each of the policy and value heads, or ``dict(pi=[...], vf=[...])``. None
+        or ``[]`` (the paper's models): each head is one linear layer on the model's output.
+    :param activation_fn: activation after each of those hidden layers.
     """
 
     #: Whether ALD may use the policy as its learner (the model that is trained and never acts).
@@ -158,8 +183,13 @@ class RecurrentSequencePolicy(BasePolicy):
         optimizer_kwargs: dict[str, Any] | None = None,
         log_std_init: float = 0.0,
         state_dependent_std: bool = False,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
     ) -> None:
         check_observation_space(observation_space, type(self).__name__)
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self._head_layers = head_layers(net_arch)
         self.action_dist: ActionDistribution = make_distribution(action_space)
         if features_extractor_class is None:
             dict_obs = isinstance(observation_space, spaces.Dict)
@@ -184,9 +214,10 @@ class RecurrentSequencePolicy(BasePolicy):
             and isinstance(observation_space, spaces.Box)
             and not (normalize_images and is_image_space(observation_space, check_channels=False))
         )
-        self._build()
-        # the PopArt value layer: its statistics map normalised values back to returns
+        self.policy_mlp: nn.Sequential | None
+        self.value_mlp: nn.Sequential | None
         self.value_net: PopArt
+        self._build()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _build(self) -> None:
@@ -203,14 +234,27 @@ class RecurrentSequencePolicy(BasePolicy):
             optimizer_kwargs=self.optimizer_kwargs,
             log_std_init=self.log_std_init,
             state_dependent_std=self.state_dependent_std,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
         )
         return data
 
+    def _hidden_layers(self, head: str, input_dim: int) -> tuple[nn.Sequential | None, int]:
+        """The hidden layers before head `head` ("pi" or "vf"), or None without any; and their width.
+
+        None rather than an empty Sequential keeps the paper's models' hot path free of module calls.
+        """
+        widths = self._head_layers[head]
+        if not widths:
+            return None, input_dim
+        return nn.Sequential(*create_mlp(input_dim, -1, widths, self.activation_fn)), widths[-1]
+
     def _build_head(self, hidden_dim: int) -> None:
-        """The policy head: the distribution's flat parameters from the last hidden layer.
+        """The policy head: the distribution's flat parameters from the model's output.
 
         A Gaussian's log std is one learned vector unless ``state_dependent_std``.
         """
+        self.policy_mlp, hidden_dim = self._hidden_layers("pi", hidden_dim)
         dist, self.log_std = self.action_dist, None
         if isinstance(dist, DiagGaussian) and not self.state_dependent_std:
             self.action_net = nn.Linear(hidden_dim, dist.d)
@@ -221,7 +265,18 @@ class RecurrentSequencePolicy(BasePolicy):
                 with th.no_grad():
                     self.action_net.bias[dist.d :] = self.log_std_init
 
+    def _build_value(self, hidden_dim: int) -> None:
+        """The value head: hidden layers, then the PopArt layer, whose statistics map values to returns."""
+        self.value_mlp, hidden_dim = self._hidden_layers("vf", hidden_dim)
+        self.value_net = PopArt(hidden_dim, decay=self.popart_decay)
+
+    def value_head(self, hidden: th.Tensor) -> th.Tensor:
+        """PopArt-normalised values of the value model's output `hidden` [..., H]."""
+        return self.value_net(hidden if self.value_mlp is None else self.value_mlp(hidden))
+
     def _head(self, hidden: th.Tensor) -> th.Tensor:
+        if self.policy_mlp is not None:
+            hidden = self.policy_mlp(hidden)
         # F.linear rather than the module call: the call's hooks machinery costs as much as the product
         out = F.linear(hidden, self.action_net.weight, self.action_net.bias)
         if self.log_std is None:
@@ -344,7 +399,8 @@ class LstmPolicy(RecurrentSequencePolicy):
     """The actor: one LSTM layer with policy logits and a value head on the same LSTM output.
 
     The value head is not detached from the LSTM (unlike sb3-contrib's ``shared_lstm``), so value
-    distillation shapes the actor's representation too.
+    distillation shapes the actor's representation too. ``net_arch`` puts hidden layers between the
+    LSTM and each head, as RecurrentPPO's ``net_arch`` does (the paper's actor has none).
 
     :param lstm_hidden_size: LSTM width (the paper: 32 for I-Maze, 128 for Meta-Fetch).
     """
@@ -364,7 +420,7 @@ class LstmPolicy(RecurrentSequencePolicy):
 
     def _build(self) -> None:
         self._build_actor()
-        self.value_net = PopArt(self.lstm_hidden_size, decay=self.popart_decay)
+        self._build_value(self.lstm_hidden_size)
 
     def _build_actor(self) -> None:
         self.lstm = nn.LSTM(self.features_dim, self.lstm_hidden_size)
@@ -416,7 +472,7 @@ class LstmPolicy(RecurrentSequencePolicy):
         hidden, state = self.lstm_sequence(
             self._features(obs, leading_shape(obs, 2)), episode_starts.float(), state
         )
-        return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
+        return SequenceOutput(self._head(hidden), self.value_head(hidden), state)
 
     def act(
         self, obs: th.Tensor, episode_starts: th.Tensor | None, state: LstmState
@@ -471,7 +527,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     def _build(self) -> None:
         self.gtrxl = GTrXL(self.features_dim, **self.gtrxl_kwargs)
         self._build_head(self.gtrxl.d_model)
-        self.value_net = PopArt(self.gtrxl.d_model, decay=self.popart_decay)
+        self._build_value(self.gtrxl.d_model)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), **self.gtrxl_kwargs}
@@ -483,7 +539,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
         self, obs: th.Tensor, episode_starts: th.Tensor, state: GTrXLMemory
     ) -> SequenceOutput:
         hidden, state = self.gtrxl(self._features(obs, leading_shape(obs, 2)), state, episode_starts)
-        return SequenceOutput(self._head(hidden), self.value_net(hidden), state)
+        return SequenceOutput(self._head(hidden), self.value_head(hidden), state)
 
     def act(
         self, obs: th.Tensor, episode_starts: th.Tensor | None, state: GTrXLMemory
@@ -523,7 +579,7 @@ class AsymmetricPolicy(LstmPolicy):
     def _build(self) -> None:
         self._build_actor()
         self.critic = GTrXL(self.features_dim, **self.critic_kwargs)
-        self.value_net = PopArt(self.critic.d_model, decay=self.popart_decay)
+        self._build_value(self.critic.d_model)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "critic_kwargs": self.critic_kwargs}
@@ -543,7 +599,7 @@ class AsymmetricPolicy(LstmPolicy):
         features = self._features(obs, leading_shape(obs, 2))
         hidden, lstm_state = self.lstm_sequence(features, episode_starts.float(), state.lstm)
         critic_hidden, critic_state = self.critic(features, state.critic, episode_starts)
-        values = self.value_net(critic_hidden)
+        values = self.value_head(critic_hidden)
         return SequenceOutput(self._head(hidden), values, AsymmetricState(lstm_state, critic_state))
 
 

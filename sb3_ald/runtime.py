@@ -42,10 +42,14 @@ __all__ = [
     "load_actor",
 ]
 
-#: Tag and version of the metadata every exported actor carries.
-FORMAT = {"name": "sb3-ald-actor", "version": 1}
+#: Tag and version of the metadata every exported actor carries (2: hidden layers before the heads).
+FORMAT = {"name": "sb3-ald-actor", "version": 2}
+_READS_VERSIONS = (1, 2)
 
 State = tuple[np.ndarray, np.ndarray]  # (h, c), each [1, B, hidden]
+
+# in-place activations after net_arch's hidden layers, by the name the metadata gives
+_ACTIVATIONS: dict[str, Any] = {"tanh": np.tanh, "relu": lambda x, out: np.maximum(x, 0.0, out=out)}
 
 
 class ActorRuntime(Protocol):
@@ -113,7 +117,12 @@ class _Runtime:
     meta: dict[str, Any]
 
     def __init__(self, meta: dict[str, Any], seed: int | None) -> None:
-        if meta.get("format") != FORMAT:
+        tag = meta.get("format")
+        if (
+            not isinstance(tag, dict)
+            or tag.get("name") != FORMAT["name"]
+            or tag.get("version") not in _READS_VERSIONS
+        ):
             raise ValueError(
                 f"not an exported sb3-ald actor (format {meta.get('format')!r}, expected {FORMAT})"
             )
@@ -236,12 +245,54 @@ class NumpyActor(_Runtime):
         self._head_w = np.ascontiguousarray(arrays["action_net.weight"].T, dtype=np.float32)
         self._head_b = arrays["action_net.bias"].astype(np.float32)
         self._log_std = arrays["log_std"].astype(np.float32) if "log_std" in arrays else None
+        self._policy_layers = self._hidden_layers(arrays, "pi", "policy_mlp")
         if self.has_value:
+            self._value_layers = self._hidden_layers(arrays, "vf", "value_mlp")
             self._value_w = arrays["value_net.linear.weight"].reshape(-1).astype(np.float32)
             self._value_b = float(arrays["value_net.linear.bias"].reshape(()))
             mu, nu = float(arrays["value_net.mu"]), float(arrays["value_net.nu"])
             self._value_mean = mu
             self._value_std = math.sqrt(max(nu - mu * mu, float(self.meta["popart_eps"])))
+
+    def _hidden_layers(
+        self, arrays: Mapping[str, np.ndarray], head: str, prefix: str
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(weight [in, out], bias) of each of net_arch's hidden layers before `head`, in order.
+
+        The state dict names them ``prefix.<index in the Sequential>.weight``; the activations between
+        them hold no weights.
+        """
+        widths = self.meta.get("head_layers", {}).get(head, [])
+        if widths and self.meta.get("activation") not in _ACTIVATIONS:
+            raise ValueError(
+                f"the numpy runtime runs hidden layers with {sorted(_ACTIVATIONS)}, "
+                f"not {self.meta.get('activation')!r}"
+            )
+        found = sorted(
+            int(name.split(".")[1])
+            for name in arrays
+            if name.startswith(prefix + ".") and name.endswith(".weight")
+        )
+        if len(found) != len(widths):
+            raise ValueError(
+                f"the metadata names {len(widths)} {head} hidden layers, the weights {len(found)}"
+            )
+        return [
+            (
+                np.ascontiguousarray(arrays[f"{prefix}.{i}.weight"].T, dtype=np.float32),
+                arrays[f"{prefix}.{i}.bias"].astype(np.float32),
+            )
+            for i in found
+        ]
+
+    def _through(self, hidden: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        if layers:
+            activation = _ACTIVATIONS[self.meta["activation"]]
+            for weight, bias in layers:
+                hidden = hidden @ weight
+                hidden += bias
+                activation(hidden, out=hidden)
+        return hidden
 
     def _lstm(self, obs: Any, state: State) -> State:
         h = self.hidden_size
@@ -257,7 +308,7 @@ class NumpyActor(_Runtime):
         self, obs: Any, state: State, episode_start: np.ndarray | None = None
     ) -> tuple[np.ndarray, State]:
         state = self._lstm(obs, self._reset(state, episode_start))
-        params = state[0][0] @ self._head_w
+        params = self._through(state[0][0], self._policy_layers) @ self._head_w
         params += self._head_b
         if self._log_std is not None:
             params = np.concatenate((params, np.broadcast_to(self._log_std, params.shape)), axis=1)
@@ -265,7 +316,7 @@ class NumpyActor(_Runtime):
 
     def values(self, obs: Any, state: State) -> np.ndarray:
         self._check_value()
-        hidden = self._lstm(obs, state)[0][0]
+        hidden = self._through(self._lstm(obs, state)[0][0], self._value_layers)
         return (hidden @ self._value_w + self._value_b) * self._value_std + self._value_mean
 
 

@@ -131,6 +131,63 @@ def test_a_cnn_extractor_exports_as_a_graph_and_numpy_says_why_not(fmt, tmp_path
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU])
+def test_hidden_layers_before_the_heads_export_in_every_format(fmt, activation_fn, tmp_path):
+    th.manual_seed(0)
+    space = observation_space("box")
+    policy = LstmPolicy(
+        space,
+        action_space("box"),
+        lambda _: 0.0,
+        lstm_hidden_size=16,
+        net_arch=dict(pi=[12, 8], vf=[10]),
+        activation_fn=activation_fn,
+    )
+    policy.value_net.set_statistics(th.tensor(2.0), th.tensor(13.0), th.tensor(1.0))
+    obs, starts = random_trajectory(space, steps=50, n=3)
+    logits, values = reference(policy, obs, starts)
+    got_logits, got_values = run_runtime(
+        load_actor(write_actor(policy, tmp_path / "actor", fmt)), obs, starts
+    )
+    np.testing.assert_allclose(got_logits, logits, **TOLERANCE)
+    np.testing.assert_allclose(got_values, values, **TOLERANCE)
+
+
+def test_an_activation_numpy_lacks_exports_as_a_graph_and_acts_with_torch(tmp_path):
+    env = gym.make("IMaze-9-v0")
+    policy = LstmPolicy(
+        env.observation_space, env.action_space, lambda _: 0.0, net_arch=[8], activation_fn=th.nn.ELU
+    )
+    why = numpy_supports(policy)
+    assert why is not None and "ELU" in why and "torchscript" in why
+    with pytest.raises(ValueError, match="ELU"):
+        write_actor(policy, tmp_path / "actor", "numpy")
+    assert isinstance(make_runtime("auto", policy, 0), TorchActor)
+    obs, starts = random_trajectory(env.observation_space, steps=20, n=2)
+    got, _ = run_runtime(load_actor(write_actor(policy, tmp_path / "actor", "torchscript")), obs, starts)
+    np.testing.assert_allclose(got, reference(policy, obs, starts)[0], **TOLERANCE)
+
+
+def test_a_numpy_file_of_format_version_1_still_runs(tmp_path):
+    """Version 1 files (before net_arch) carry no head layers in their metadata."""
+    policy = policy_for("box", "discrete")
+    path = write_actor(policy, tmp_path / "actor", "numpy")
+    with np.load(path) as archive:
+        arrays = {name: archive[name] for name in archive.files}
+    meta = json.loads(str(arrays.pop("meta")))
+    del meta["head_layers"], meta["activation"]
+    meta["format"]["version"] = 1
+    old = NumpyActor.from_arrays(meta, arrays)
+    obs, starts = random_trajectory(policy.observation_space, steps=20, n=2)
+    np.testing.assert_allclose(
+        run_runtime(old, obs, starts)[0], reference(policy, obs, starts)[0], **TOLERANCE
+    )
+    meta["format"]["version"] = 99
+    with pytest.raises(ValueError, match="not an exported sb3-ald actor"):
+        NumpyActor.from_arrays(meta, arrays)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
 @pytest.mark.parametrize("act", ["discrete", "box"])
 def test_step_follows_predicts_conventions(fmt, act, tmp_path):
     """One observation gives one action (0-d for Discrete), Box actions are clipped, channel-last
@@ -279,6 +336,8 @@ def test_actors_act_with_numpy_where_it_can_and_torch_otherwise():
     assert isinstance(make_runtime("torch", lstm, 0), TorchActor)
     asymmetric = AsymmetricPolicy(env.observation_space, env.action_space, lambda _: 0.0)
     assert isinstance(make_runtime("auto", asymmetric, 0), TorchActor)  # its values need the critic
+    layered = LstmPolicy(env.observation_space, env.action_space, lambda _: 0.0, net_arch=[16])
+    assert isinstance(make_runtime("auto", layered, 0), NumpyMirror)
     with pytest.raises(ValueError, match="actor_runtime must be one of"):
         make_runtime("jax", lstm, 0)
 

@@ -18,10 +18,15 @@ from sb3_ald.policies import (
 )
 
 SMALL_GTRXL = dict(d_model=32, n_layers=2, n_heads=4, head_dim=8, mem_len=16)
+HEAD_LAYERS = {"net_arch": dict(pi=[16], vf=[8, 8])}
 POLICIES = {
     "lstm": (LstmPolicy, {}),
     "gtrxl": (GTrXLPolicy, SMALL_GTRXL),
     "asymmetric": (AsymmetricPolicy, {"critic_kwargs": SMALL_GTRXL}),
+    # the same invariants with hidden layers before the heads (net_arch)
+    "lstm-net_arch": (LstmPolicy, HEAD_LAYERS),
+    "gtrxl-net_arch": (GTrXLPolicy, {**SMALL_GTRXL, **HEAD_LAYERS}),
+    "asymmetric-net_arch": (AsymmetricPolicy, {"critic_kwargs": SMALL_GTRXL, **HEAD_LAYERS}),
 }
 
 
@@ -123,6 +128,58 @@ def test_lstm_value_head_trains_the_lstm():
     obs, starts = random_batch(policy)
     policy.forward_sequence(obs, starts, policy.initial_state(3)).values.sum().backward()
     assert policy.lstm.weight_hh_l0.grad.abs().sum() > 0
+
+
+def test_the_papers_actor_has_no_head_layers_and_net_arch_adds_them_as_sb3s():
+    """Without net_arch the state dict is the paper's actor's (so models saved before net_arch load)."""
+    env = gym.make("IMaze-9-v0")
+    paper = LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-3)
+    lstm = ["lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0"]
+    value = [
+        "value_net.linear.weight",
+        "value_net.linear.bias",
+        "value_net.mu",
+        "value_net.nu",
+        "value_net.count",
+    ]
+    assert sorted(paper.state_dict()) == sorted([*lstm, "action_net.weight", "action_net.bias", *value])
+    assert paper.policy_mlp is None and paper.value_mlp is None
+    # a list gives each head its own layers of those widths, as in SB3 2.x
+    policy = LstmPolicy(
+        env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[24, 16], activation_fn=th.nn.ReLU
+    )
+    for mlp in (policy.policy_mlp, policy.value_mlp):
+        assert [type(layer) for layer in mlp] == [th.nn.Linear, th.nn.ReLU, th.nn.Linear, th.nn.ReLU]
+        assert (mlp[0].in_features, mlp[0].out_features, mlp[2].out_features) == (32, 24, 16)
+    assert policy.policy_mlp is not policy.value_mlp
+    assert policy.action_net.in_features == 16 and policy.value_net.linear.in_features == 16
+    # a dict may give one head layers and the other none
+    policy = LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-3, net_arch=dict(vf=[8]))
+    assert policy.policy_mlp is None and policy.value_net.linear.in_features == 8
+    # the hidden layers are what the heads read: changing them changes logits and values
+    policy, _ = make("lstm-net_arch")
+    obs, starts = random_batch(policy)
+    with th.no_grad():
+        before = policy.forward_sequence(obs, starts, policy.initial_state(3))
+        policy.policy_mlp[0].bias.add_(1.0)
+        policy.value_mlp[2].bias.add_(1.0)
+        after = policy.forward_sequence(obs, starts, policy.initial_state(3))
+    assert not th.allclose(before.logits, after.logits) and not th.allclose(before.values, after.values)
+
+
+@pytest.mark.parametrize(
+    "net_arch, match",
+    [
+        (dict(pi=[8], qf=[8]), "net_arch's keys must be 'pi' and 'vf'"),
+        ([8, 0], "integers >= 1"),
+        (dict(pi=[8.5]), "integers >= 1"),
+        (64, "net_arch must be a list of widths or dict"),
+    ],
+)
+def test_bad_net_arch_is_named(net_arch, match):
+    env = gym.make("IMaze-9-v0")
+    with pytest.raises(ValueError, match=match):
+        LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-3, net_arch=net_arch)
 
 
 def test_asymmetric_acts_with_the_lstm_and_values_with_the_gtrxl():

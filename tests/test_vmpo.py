@@ -132,6 +132,23 @@ def test_save_load_round_trip(policy, tmp_path):
     assert loaded.num_timesteps >= model.num_timesteps + 128
 
 
+def test_net_arch_trains_saves_and_loads(tmp_path):
+    """Hidden layers before the heads (RecurrentPPO's net_arch) train and come back from a save."""
+    kwargs = dict(net_arch=dict(pi=[16], vf=[16, 8]), activation_fn=th.nn.ReLU)
+    model = make_model(policy_kwargs=kwargs)
+    before = [
+        p.detach().clone()
+        for p in (*model.policy.policy_mlp.parameters(), *model.policy.value_mlp.parameters())
+    ]
+    model.learn(256)
+    after = [*model.policy.policy_mlp.parameters(), *model.policy.value_mlp.parameters()]
+    assert all(not th.equal(a, b) for a, b in zip(after, before, strict=True))
+    model.save(tmp_path / "vmpo")
+    loaded = VMPO.load(tmp_path / "vmpo", env=vec_env(2))
+    assert isinstance(loaded.policy.value_mlp[3], th.nn.ReLU) and loaded.policy.net_arch == kwargs["net_arch"]
+    save_load_actions(model, loaded, 2)
+
+
 def test_get_and_set_parameters():
     model = make_model()
     params = model.get_parameters()
