@@ -9,7 +9,8 @@ episodes after every rollout), then evaluates the deterministic policy for 20 ep
 seeded apart (with the training ``VecNormalize`` statistics, frozen). ALD and VMPO-LSTM take their CPU
 preset's entry for the env (else its ``default:``), as ``python -m sb3_ald.train`` would; RecurrentPPO
 takes rl-zoo3's tuned ``ppo_lstm`` entry, else that file's defaults. One JSON and one CSV per run
-under ``<out>/runs/``: a rerun skips the runs already there with the same settings. ``<out>/external.md``
+under ``<out>/runs/``: a rerun skips the runs already there with the same settings, and goes on from
+the checkpoint an unfinished run left (every ``CHECKPOINT_EVERY`` env steps). ``<out>/external.md``
 holds the table (mean +- std over seeds of the deterministic return, wall-clock) and ``<out>/<env>.png``
 the curves. Needs rl-zoo3 (``sb3-ald[zoo]``); popgym and MiniGrid (``sb3-ald[benchmarks]``) for theirs.
 """
@@ -44,6 +45,8 @@ BUDGETS = {
 # What every method's envs need (a preset's own env_wrapper comes first): MiniGrid's observations are a
 # dict with a text mission; the image alone is the task.
 WRAPPERS = {"MiniGrid-MemoryS7-v0": "minigrid.wrappers.ImgObsWrapper"}
+# env steps between a run's checkpoints (RecurrentPPO on MiniGrid: about 20 minutes on two cores)
+CHECKPOINT_EVERY = 50_000
 
 
 def register_envs(env_id: str) -> None:
@@ -79,23 +82,88 @@ def ppo_lstm_settings(env_id: str) -> tuple[dict[str, Any], dict[str, Any] | Non
 
 
 class _Curve(BaseCallback):
-    """Mean return of the last 100 training episodes after every rollout."""
+    """Mean return of the last 100 training episodes after every rollout; ``wall_s`` goes on from
+    ``elapsed`` (the seconds a resumed run had already trained)."""
 
-    def __init__(self) -> None:
+    def __init__(self, rows: list[list[float]] | None = None, elapsed: float = 0.0) -> None:
         super().__init__()
-        self.rows: list[tuple[int, float, float]] = []
+        self.rows: list[list[float]] = list(rows or [])
+        self.elapsed = elapsed
 
     def _on_training_start(self) -> None:
         self.began = time.perf_counter()
 
+    def seconds(self) -> float:
+        return self.elapsed + time.perf_counter() - self.began
+
     def _on_rollout_end(self) -> None:
         episodes = self.model.ep_info_buffer
         if episodes:
-            wall = time.perf_counter() - self.began
-            self.rows.append((self.num_timesteps, wall, float(np.mean([e["r"] for e in episodes]))))
+            self.rows.append([self.num_timesteps, self.seconds(), float(np.mean([e["r"] for e in episodes]))])
 
     def _on_step(self) -> bool:
         return True
+
+
+class _Checkpoint(BaseCallback):
+    """Saves the model (and its VecNormalize statistics) with the curve so far every ``every`` env steps,
+    so a run cut off (a session's end; RecurrentPPO takes hours on MiniGrid) goes on from there."""
+
+    def __init__(self, stem: Path, config: dict[str, Any], curve: _Curve, every: int) -> None:
+        super().__init__()
+        self.stem, self.config, self.curve, self.every = stem, config, curve, every
+
+    def _on_training_start(self) -> None:
+        self.last = self.num_timesteps
+
+    def _on_rollout_end(self) -> None:
+        if self.num_timesteps - self.last < self.every:
+            return
+        self.last = self.num_timesteps
+        self.stem.parent.mkdir(parents=True, exist_ok=True)
+        self.model.save(_checkpoint(self.stem, "model.zip"))
+        env = self.model.get_env()
+        if isinstance(env, VecNormalize):
+            env.save(str(_checkpoint(self.stem, "vecnormalize.pkl")))
+        state = {"config": self.config, "rows": self.curve.rows, "wall_s": self.curve.seconds()}
+        _checkpoint(self.stem, "json").write_text(json.dumps(state) + "\n")  # last: the others are whole
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _checkpoint(stem: Path, suffix: str) -> Path:
+    return stem.with_name(f"{stem.name}.checkpoint.{suffix}")
+
+
+def _resume(stem: Path, config: dict[str, Any], seed: int) -> tuple[Any, _Curve] | None:
+    """The checkpointed model of an unfinished run with these settings, and its curve so far; else None.
+
+    The model goes on from its saved weights, optimiser and step count; SB3 does not save the episode
+    statistics or the random generators, so the curve's window restarts and the run is not the one an
+    uninterrupted run would have been.
+    """
+    path = _checkpoint(stem, "json")
+    if not path.exists():
+        return None
+    state = json.loads(path.read_text())
+    if state["config"] != config:
+        return None
+    env = make_envs(config["env"], config["wrapper"], config["n_envs"], seed)
+    if config["normalize"] is not None:
+        env = VecNormalize.load(str(_checkpoint(stem, "vecnormalize.pkl")), env)
+    model = _algorithm(config["method"]).load(_checkpoint(stem, "model.zip"), env=env)
+    return model, _Curve(state["rows"], state["wall_s"])
+
+
+def _algorithm(method: str) -> Any:
+    if method == "ppo_lstm":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    from sb3_ald import ALD, VMPO
+
+    return ALD if method == "ald" else VMPO
 
 
 def settings(method: str, env_id: str) -> dict[str, Any]:
@@ -129,18 +197,14 @@ def build(config: dict[str, Any], seed: int) -> Any:
     env = make_envs(config["env"], config["wrapper"], config["n_envs"], seed)
     if config["normalize"] is not None:
         env = VecNormalize(env, **config["normalize"])
+    cls = _algorithm(config["method"])
     if config["method"] == "ppo_lstm":
-        from sb3_contrib import RecurrentPPO
-
         kwargs, _, _ = ppo_lstm_settings(config["env"])
-        return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **kwargs)
-    from sb3_ald import ALD, VMPO
-
+        return cls("MlpLstmPolicy", env, seed=seed, **kwargs)
     kwargs = constructor_kwargs(
         load_preset("ald" if config["method"] == "ald" else "vmpo", "cpu", config["env"])
     )
     kwargs.pop("n_envs", None)
-    cls = ALD if config["method"] == "ald" else VMPO
     return cls(env=env, seed=seed, async_learner=False, **kwargs)  # one seed, one result
 
 
@@ -174,18 +238,35 @@ def finished(stem: Path, config: dict[str, Any]) -> dict[str, Any] | None:
     return record if record["config"] == config else None
 
 
-def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int = 20) -> dict[str, Any]:
-    """Train and evaluate one run, or read it back if it is on disk with the same settings."""
+def run(
+    method: str,
+    env_id: str,
+    seed: int,
+    steps: int,
+    out: Path,
+    n_eval: int = 20,
+    checkpoint_every: int = CHECKPOINT_EVERY,
+) -> dict[str, Any]:
+    """Train and evaluate one run, or read it back if it is on disk with the same settings; an
+    unfinished run with a checkpoint goes on from it."""
     stem, config = _run_of(method, env_id, seed, steps, out)
     record = finished(stem, config)
     if record is not None:
         print(f"  {env_id} {method} seed {seed}: done on {record['date']}, skipped", flush=True)
         return record
-    model, curve = build(config, seed), _Curve()
-    began = time.perf_counter()
+    resumed = _resume(stem, config, seed)
+    if resumed is not None:
+        model, curve = resumed
+        print(f"  {env_id} {method} seed {seed}: resumed at {model.num_timesteps} env steps", flush=True)
+    else:
+        model, curve = build(config, seed), _Curve()
     try:
-        model.learn(steps, callback=curve)
-        seconds = time.perf_counter() - began
+        model.learn(
+            steps - model.num_timesteps,
+            callback=[curve, _Checkpoint(stem, config, curve, checkpoint_every)],
+            reset_num_timesteps=resumed is None,
+        )
+        seconds = curve.seconds()
         eval_env = _eval_env(model, config, seed)
         mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval, deterministic=True)
         eval_env.close()
@@ -209,6 +290,8 @@ def run(method: str, env_id: str, seed: int, steps: int, out: Path, n_eval: int 
         "config": config,
     }
     stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    for suffix in ("json", "model.zip", "vecnormalize.pkl"):
+        _checkpoint(stem, suffix).unlink(missing_ok=True)
     print(json.dumps({k: v for k, v in record.items() if k != "config"}), flush=True)
     return record
 

@@ -40,3 +40,30 @@ def test_external_names_the_extra_an_env_needs(monkeypatch):
     monkeypatch.setitem(sys.modules, "popgym", None)  # what an install without popgym imports
     with pytest.raises(ImportError, match=r"sb3-ald\[benchmarks\]"):
         register_envs("popgym-RepeatPreviousEasy-v0")
+
+
+@pytest.mark.parametrize("method", ["ppo_lstm", "vmpo-lstm"])
+def test_an_interrupted_run_goes_on_from_its_checkpoint(method, tmp_path, monkeypatch, capsys):
+    from sb3_ald import external
+
+    save = external._Checkpoint._on_rollout_end
+
+    def save_then_stop(self):  # the session ends right after the first checkpoint
+        save(self)
+        if external._checkpoint(self.stem, "json").exists():
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(external._Checkpoint, "_on_rollout_end", save_then_stop)
+    stem = tmp_path / "runs" / f"CartPoleNoVel-v1_{method}_seed0"
+    with pytest.raises(KeyboardInterrupt):
+        external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=256)
+    saved = json.loads(external._checkpoint(stem, "json").read_text())
+    assert not stem.with_suffix(".json").exists() and saved["rows"]
+    monkeypatch.undo()
+    record = external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=256)
+    at = int(saved["rows"][-1][0])  # the first rollout end at or past 256 env steps
+    assert 256 <= at < 768 and f"resumed at {at} env steps" in capsys.readouterr().out
+    assert record["env_steps"] >= 768 and record["wall_s"] > saved["wall_s"]
+    rows = stem.with_suffix(".csv").read_text().splitlines()[1:]
+    assert [float(x) for x in rows[0].split(",")] == saved["rows"][0] and len(rows) > len(saved["rows"])
+    assert not list(tmp_path.glob("runs/*checkpoint*"))  # a finished run leaves no checkpoint
