@@ -32,13 +32,21 @@ def _suggest_vmpo(trial: optuna.Trial, n_actions: int) -> dict[str, Any]:
         "vtrace_lambda": trial.suggest_categorical("vtrace_lambda", [0.8, 0.9, 0.95, 1.0]),
         "eps_eta": trial.suggest_float("eps_eta", 0.01, 1.0, log=True),
         "lstm_hidden_size": trial.suggest_categorical("lstm_hidden_size", [32, 64, 128]),
+        # a hidden layer of this width before each head (net_arch), 0 for none (the paper's actor)
+        "head_layer": trial.suggest_categorical("head_layer", [0, 64]),
     }
 
 
 def convert_vmpo_params(params: dict[str, Any]) -> dict[str, Any]:
-    """Raw suggestions -> VMPO's arguments (the LSTM width goes into ``policy_kwargs``)."""
+    """Raw suggestions -> VMPO's arguments (the LSTM width and any head layer go into ``policy_kwargs``).
+
+    Studies from before ``head_layer`` was sampled lack it: none.
+    """
     kwargs = dict(params)
     kwargs["policy_kwargs"] = {"lstm_hidden_size": kwargs.pop("lstm_hidden_size")}
+    head_layer = kwargs.pop("head_layer", 0)
+    if head_layer:
+        kwargs["policy_kwargs"]["net_arch"] = [head_layer]
     return kwargs
 
 

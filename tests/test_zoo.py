@@ -213,12 +213,17 @@ def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actio
         "vtrace_lambda": 0.8,
         "eps_eta": 0.1,
         "lstm_hidden_size": 64,
+        "head_layer": 0,
     }
     bounds = {"eps_alpha_mean": 0.05, "eps_alpha_cov": 5e-4} if n_actions else {"eps_alpha": 0.004}
     vmpo = sample_vmpo_params(optuna.trial.FixedTrial(common | bounds), n_actions, 8, {})
-    assert vmpo == {k: v for k, v in (common | bounds).items() if k != "lstm_hidden_size"} | {
-        "policy_kwargs": {"lstm_hidden_size": 64}
-    }
+    assert vmpo == {
+        k: v for k, v in (common | bounds).items() if k not in ("lstm_hidden_size", "head_layer")
+    } | {"policy_kwargs": {"lstm_hidden_size": 64}}
+    layered = sample_vmpo_params(
+        optuna.trial.FixedTrial(common | bounds | {"head_layer": 64}), n_actions, 8, {}
+    )
+    assert layered["policy_kwargs"] == {"lstm_hidden_size": 64, "net_arch": [64]}
     ald_only = {"target_dprl": 2.0, "distill_value_coef": 0.0, "d_model": 64, "n_layers": 2}
     ald = sample_ald_params(optuna.trial.FixedTrial(common | bounds | ald_only), n_actions, 8, {})
     assert ald["learner_policy_kwargs"] == {
