@@ -75,6 +75,19 @@ def run_runtime(actor, obs, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.stack(logits), np.stack(values)
 
 
+def assert_exported_actor_matches(
+    policy: LstmPolicy, fmt: str, tmp_path, steps: int = 40, n: int = 2
+) -> None:
+    """The actor written in `fmt` gives the sequence model's logits and values on a random trajectory."""
+    obs, starts = random_trajectory(policy.observation_space, steps=steps, n=n)
+    logits, values = reference(policy, obs, starts)
+    got_logits, got_values = run_runtime(
+        load_actor(write_actor(policy, tmp_path / "actor", fmt)), obs, starts
+    )
+    np.testing.assert_allclose(got_logits, logits, **TOLERANCE)
+    np.testing.assert_allclose(got_values, values, **TOLERANCE)
+
+
 @pytest.mark.parametrize("fmt", FORMATS)
 @pytest.mark.parametrize("act", ["discrete", "multidiscrete", "multibinary", "box"])
 def test_every_format_gives_the_sequence_models_logits_values_and_greedy_actions(fmt, act, tmp_path):
@@ -105,14 +118,7 @@ def test_observation_preprocessing_is_sb3s(fmt, obs_kind, tmp_path):
 def test_dict_observations(fmt, tmp_path):
     th.manual_seed(0)
     space = spaces.Dict({"cue": spaces.Discrete(2), "vec": spaces.Box(-1, 1, (3,), np.float32)})
-    policy = LstmPolicy(space, spaces.Discrete(3), lambda _: 0.0)
-    obs, starts = random_trajectory(space, steps=40, n=2)
-    logits, values = reference(policy, obs, starts)
-    got_logits, got_values = run_runtime(
-        load_actor(write_actor(policy, tmp_path / "actor", fmt)), obs, starts
-    )
-    np.testing.assert_allclose(got_logits, logits, **TOLERANCE)
-    np.testing.assert_allclose(got_values, values, **TOLERANCE)
+    assert_exported_actor_matches(LstmPolicy(space, spaces.Discrete(3), lambda _: 0.0), fmt, tmp_path)
 
 
 @pytest.mark.parametrize("fmt", [pytest.param("onnx", marks=needs_onnx), "torchscript"])
@@ -144,13 +150,7 @@ def test_hidden_layers_before_the_heads_export_in_every_format(fmt, activation_f
         activation_fn=activation_fn,
     )
     policy.value_net.set_statistics(th.tensor(2.0), th.tensor(13.0), th.tensor(1.0))
-    obs, starts = random_trajectory(space, steps=50, n=3)
-    logits, values = reference(policy, obs, starts)
-    got_logits, got_values = run_runtime(
-        load_actor(write_actor(policy, tmp_path / "actor", fmt)), obs, starts
-    )
-    np.testing.assert_allclose(got_logits, logits, **TOLERANCE)
-    np.testing.assert_allclose(got_values, values, **TOLERANCE)
+    assert_exported_actor_matches(policy, fmt, tmp_path, steps=50, n=3)
 
 
 def test_an_activation_numpy_lacks_exports_as_a_graph_and_acts_with_torch(tmp_path):
