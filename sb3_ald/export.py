@@ -27,7 +27,7 @@ from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtr
 from torch import nn
 
 from sb3_ald.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
-from sb3_ald.policies import AsymmetricPolicy, LstmPolicy, RecurrentSequencePolicy
+from sb3_ald.policies import AsymmetricPolicy, LstmPolicy, RecurrentSequencePolicy, head_layers
 from sb3_ald.runtime import FORMAT, latency_us, load_actor
 
 FORMATS = {"numpy": ".npz", "onnx": ".onnx", "torchscript": ".pt"}
@@ -101,7 +101,7 @@ def actor_metadata(policy: RecurrentSequencePolicy, with_value: bool = True) -> 
         "has_value": with_value,
         "popart_eps": policy.value_net.eps,
         # hidden layers between the LSTM and each head (net_arch), each followed by `activation`
-        "head_layers": policy._head_layers,
+        "head_layers": head_layers(policy.net_arch),
         "activation": NUMPY_ACTIVATIONS.get(policy.activation_fn),
     }
 
