@@ -342,11 +342,13 @@ def test_actors_act_with_numpy_where_it_can_and_torch_otherwise():
         make_runtime("jax", lstm, 0)
 
 
-def test_a_numpy_actor_follows_the_parameters_it_is_sent():
+@pytest.mark.parametrize("kwargs", [{}, {"net_arch": [16, 8], "activation_fn": th.nn.ReLU}])
+def test_a_numpy_actor_follows_the_parameters_it_is_sent(kwargs):
     env = gym.make("IMaze-9-v0")
-    spec = ActorSpec(gym.spec("IMaze-9-v0"), LstmPolicy, {}, env.observation_space, env.action_space, 8)
+    spec = ActorSpec(gym.spec("IMaze-9-v0"), LstmPolicy, kwargs, env.observation_space, env.action_space, 8)
     actor = ActorLoop(spec, actor_id=0, seed=0)
-    other = LstmPolicy(env.observation_space, env.action_space, lambda _: 0.0)
+    assert isinstance(actor.runtime, NumpyMirror)
+    other = LstmPolicy(env.observation_space, env.action_space, lambda _: 0.0, **kwargs)
     actor.load(other.state_dict(), version=1)
     obs, starts = random_trajectory(env.observation_space, steps=20, n=1)
     np.testing.assert_allclose(
