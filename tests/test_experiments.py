@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
@@ -105,3 +106,17 @@ def test_the_public_benchmarks_entries_build_what_the_envs_need(name):
     grid.learn(8)
     grid.close()
     pendulum.close()
+
+
+def test_the_ranking_probe_trains_both_algorithms_on_its_bandit():
+    pytest.importorskip("sb3_contrib")
+    from helpers import load_experiment
+
+    probe = load_experiment("vmpo_ranking_probe")
+    env = probe.OffsetBandit(k=3.0, f=4.0)
+    obs, _ = env.reset(seed=0)
+    _, reward, terminated, _, _ = env.step(obs)  # the best action: only the offset is left
+    assert terminated and reward == pytest.approx(3.0 * np.sign(np.sin(4.0 * np.pi * obs[0])))
+    for algo in ("vmpo", "ppo"):
+        record = probe.run(algo, k=3.0, f=4.0, seed=0, steps=320)
+        assert record["algo"] == algo and -4.0 < record["score"] <= 0.0
