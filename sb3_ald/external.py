@@ -49,11 +49,15 @@ WRAPPERS = {"MiniGrid-MemoryS7-v0": "minigrid.wrappers.ImgObsWrapper"}
 CHECKPOINT_EVERY = 50_000
 
 
+# the packages whose import registers an id's gymnasium envs, by the id's first word
+ENV_PACKAGES = {"popgym": "popgym", "MiniGrid": "minigrid"}
+
+
 def register_envs(env_id: str) -> None:
     """Import what registers ``env_id``: rl-zoo3's NoVel envs, popgym's or MiniGrid's."""
     import importlib
 
-    module = {"popgym": "popgym", "MiniGrid": "minigrid"}.get(env_id.split("-")[0], "rl_zoo3.import_envs")
+    module = ENV_PACKAGES.get(env_id.split("-")[0], "rl_zoo3.import_envs")
     extra = "zoo" if module.startswith("rl_zoo3") else "benchmarks"
     try:
         importlib.import_module(module)

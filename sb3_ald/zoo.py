@@ -27,6 +27,7 @@ except ImportError as error:  # an extra: the base install is the user's package
 
 import sb3_ald  # noqa: F401  (registers the environments)
 from sb3_ald.ald import ALD
+from sb3_ald.external import ENV_PACKAGES, register_envs
 from sb3_ald.preset import PRESETS
 from sb3_ald.vmpo import VMPO
 
@@ -86,10 +87,21 @@ def _with_default_config(argv: list[str]) -> list[str]:
     return [*argv, "-conf", str(config)] if algo in ("ald", "vmpo") and config.is_file() else argv
 
 
+def _register_env_package(argv: list[str]) -> None:
+    """popgym's ids (and MiniGrid's) exist once their package is imported: import it for ``--env``, as
+    ``--gym-packages`` would (which rl-zoo3's video recorder lacks), naming the extra if it is missing."""
+    if "--env" not in argv or argv.index("--env") + 1 == len(argv):
+        return
+    env_id = argv[argv.index("--env") + 1]
+    if env_id.split("-")[0] in ENV_PACKAGES:
+        register_envs(env_id)
+
+
 def run(entry: Callable[[], None], argv: list[str] | None = None, default_config: bool = False) -> None:
     """Run an rl-zoo3 command line entry point with our algorithms registered."""
     register_algorithms()
     argv = sys.argv[1:] if argv is None else argv
+    _register_env_package(argv)
     saved, sys.argv = sys.argv, [sys.argv[0], *(_with_default_config(argv) if default_config else argv)]
     try:
         entry()

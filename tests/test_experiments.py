@@ -22,7 +22,7 @@ FILES = {
 }
 NOT_ALGORITHM_ARGS = ("n_envs", "n_timesteps", "normalize")
 SMALL_BUDGET = ("vmpo", "vmpo_cpu", "ald", "ald_cpu")  # files with the small-budget entries below
-PUBLIC = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "MiniGrid-MemoryS7-v0")
+PUBLIC = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "MiniGrid-MemoryS7-v0", "popgym-RepeatPreviousEasy-v0")
 
 
 def entries():
@@ -82,6 +82,23 @@ def test_the_cartpole_novel_entry_normalises_observations_at_rl_zoo3s_budget(nam
     algo_class = ALD if name.startswith("ald") else VMPO
     model = algo_class(env=make_vec_env("CartPoleNoVel-v1", n_envs=1, vec_env_cls=DummyVecEnv), **kwargs)
     assert model.gamma == 0.98 and model.batch_size == 8 and model.n_epochs == 10
+
+
+@pytest.mark.parametrize("name", SMALL_BUDGET)
+def test_the_popgym_entry_is_the_default_entrys_settings_and_builds_on_popgym(name):
+    """The settings the side-by-side benchmark measured there (they fell back to ``default:`` then)."""
+    pytest.importorskip("popgym")
+    import popgym  # noqa: F401 (registers its gymnasium ids)
+
+    config = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())
+    assert config["popgym-RepeatPreviousEasy-v0"] == config["default"]
+    algo_class = ALD if name.startswith("ald") else VMPO
+    preset = "cpu" if name.endswith("_cpu") else "paper"
+    model = algo_class.from_preset(
+        preset, "popgym-RepeatPreviousEasy-v0", n_envs=1, seed=0, n_steps=4, batch_size=1
+    )
+    model.learn(8)
+    model.close()
 
 
 def test_each_file_says_which_preset_it_is():

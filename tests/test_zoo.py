@@ -234,3 +234,24 @@ def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actio
         "mem_len": 32,
     }
     assert {k: ald[k] for k in bounds} == bounds and ("eps_alpha" in ald) == (n_actions == 0)
+
+
+def test_train_finds_popgym_ids_without_gym_packages(tmp_path):
+    """popgym registers its ids when imported: the commands import it for ``--env`` (as --gym-packages)."""
+    pytest.importorskip("popgym")
+    env = ["--algo", "ald", "--env", "popgym-RepeatPreviousEasy-v0"]
+    zoo("train", *env, "-n", "320", "-f", str(tmp_path), *FOUR_ENVS, cwd=tmp_path)
+    config = (
+        tmp_path / "ald" / "popgym-RepeatPreviousEasy-v0_1" / "popgym-RepeatPreviousEasy-v0" / "config.yml"
+    )
+    assert "GTrXLPolicy" in config.read_text()  # the preset's popgym entry: an ALD with its small GTrXL
+
+
+def test_a_missing_env_package_is_named_with_its_extra(monkeypatch):
+    from sb3_ald.zoo import _register_env_package
+
+    monkeypatch.setitem(sys.modules, "popgym", None)  # what an install without popgym imports
+    with pytest.raises(ImportError, match=r"sb3-ald\[benchmarks\]"):
+        _register_env_package(["--algo", "ald", "--env", "popgym-RepeatPreviousEasy-v0"])
+    _register_env_package(["--algo", "ald", "--env", "IMaze-9-v0"])  # ours need nothing
+    _register_env_package(["--algo", "ald", "--env"])  # rl-zoo3's own parser reports that one

@@ -143,6 +143,27 @@ MiniGrid-MemoryS7-v0:
   n_distill_workers: 1
   target_dprl: 10.0
 
+# popgym's RepeatPreviousEasy (sb3-ald[benchmarks]; popgym registers its ids when imported): the default
+# entry's settings, which solve it: 1.00 in 3 seeds at 100k env steps, RecurrentPPO 0.50 (0.99 / 1.00 / -0.49;
+# experiments/results/external/external.md).
+popgym-RepeatPreviousEasy-v0:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+
 # Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
 # T_U 20, batches of one rollout (8 trajectories), 10 gradient steps on each (n_epochs), lr 1e-3 and the
 # duals at 1e-2, TD(lambda 0.8) targets; LSTM 64 actor and a small GTrXL learner (d 64, 2 layers), one

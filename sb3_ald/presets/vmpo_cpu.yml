@@ -101,6 +101,23 @@ MiniGrid-MemoryS7-v0:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
 
+# popgym's RepeatPreviousEasy (sb3-ald[benchmarks]; popgym registers its ids when imported): the default
+# entry's settings, not tuned: 0.37 in 3 seeds at 100k env steps, where ALD with the same settings and its
+# transformer learner scores 1.00 (experiments/results/external/external.md).
+popgym-RepeatPreviousEasy-v0:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: !!float 1e-3
+  dual_learning_rate: !!float 1e-2
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+
 # Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
 # T_U 20, batches of one rollout (8 trajectories), 10 gradient steps on each (n_epochs), lr 1e-3 and the
 # duals at 1e-2 (so the temperature follows the advantages within a few thousand updates), TD(lambda 0.8)
