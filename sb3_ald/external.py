@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import statistics
 import time
 from datetime import date
@@ -125,12 +126,20 @@ class _Checkpoint(BaseCallback):
             return
         self.last = self.num_timesteps
         self.stem.parent.mkdir(parents=True, exist_ok=True)
-        self.model.save(_checkpoint(self.stem, "model.zip"))
+        # each file is written aside and renamed, so a run stopped mid-write keeps its last checkpoint
+        # whole; the JSON goes last, and a resume reads the others only once it names this checkpoint
+        step = self.num_timesteps
+        self.model.save(_checkpoint(self.stem, f"{step}.zip"))
         env = self.model.get_env()
         if isinstance(env, VecNormalize):
-            env.save(str(_checkpoint(self.stem, "vecnormalize.pkl")))
-        state = {"config": self.config, "rows": self.curve.rows, "wall_s": self.curve.seconds()}
-        _checkpoint(self.stem, "json").write_text(json.dumps(state) + "\n")  # last: the others are whole
+            env.save(str(_checkpoint(self.stem, f"{step}.pkl")))
+        state = {"config": self.config, "rows": self.curve.rows, "wall_s": self.curve.seconds(), "step": step}
+        aside = _checkpoint(self.stem, "json.tmp")
+        aside.write_text(json.dumps(state) + "\n")
+        previous = _checkpoint_step(self.stem)
+        os.replace(aside, _checkpoint(self.stem, "json"))
+        if previous is not None and previous != step:
+            _remove_checkpoint_files(self.stem, previous)
 
     def _on_step(self) -> bool:
         return True
@@ -138,6 +147,19 @@ class _Checkpoint(BaseCallback):
 
 def _checkpoint(stem: Path, suffix: str) -> Path:
     return stem.with_name(f"{stem.name}.checkpoint.{suffix}")
+
+
+def _checkpoint_step(stem: Path) -> int | None:
+    """The env step of the run's last whole checkpoint, if it has one."""
+    path = _checkpoint(stem, "json")
+    return json.loads(path.read_text())["step"] if path.exists() else None
+
+
+def _remove_checkpoint_files(stem: Path, step: int | None = None) -> None:
+    """The checkpoint's files: those of env step `step`, or all of them."""
+    pattern = f"{stem.name}.checkpoint.{'*' if step is None else step}.*"
+    for path in [*stem.parent.glob(pattern), *([] if step is not None else [_checkpoint(stem, "json")])]:
+        path.unlink(missing_ok=True)
 
 
 def _resume(stem: Path, config: dict[str, Any], seed: int) -> tuple[Any, _Curve] | None:
@@ -153,10 +175,11 @@ def _resume(stem: Path, config: dict[str, Any], seed: int) -> tuple[Any, _Curve]
     state = json.loads(path.read_text())
     if state["config"] != config:
         return None
+    step = state["step"]
     env = make_envs(config["env"], config["wrapper"], config["n_envs"], seed)
     if config["normalize"] is not None:
-        env = VecNormalize.load(str(_checkpoint(stem, "vecnormalize.pkl")), env)
-    model = _algorithm(config["method"]).load(_checkpoint(stem, "model.zip"), env=env)
+        env = VecNormalize.load(str(_checkpoint(stem, f"{step}.pkl")), env)
+    model = _algorithm(config["method"]).load(_checkpoint(stem, f"{step}.zip"), env=env)
     return model, _Curve(state["rows"], state["wall_s"])
 
 
@@ -294,8 +317,7 @@ def run(
         "config": config,
     }
     stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
-    for suffix in ("json", "model.zip", "vecnormalize.pkl"):
-        _checkpoint(stem, suffix).unlink(missing_ok=True)
+    _remove_checkpoint_files(stem)
     print(json.dumps({k: v for k, v in record.items() if k != "config"}), flush=True)
     return record
 

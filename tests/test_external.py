@@ -46,23 +46,28 @@ def test_external_names_the_extra_an_env_needs(monkeypatch):
 def test_an_interrupted_run_goes_on_from_its_checkpoint(method, tmp_path, monkeypatch, capsys):
     from sb3_ald import external
 
-    save = external._Checkpoint._on_rollout_end
+    save, written = external._Checkpoint._on_rollout_end, []
 
-    def save_then_stop(self):  # the session ends right after the first checkpoint
+    def save_then_stop(self):  # the session ends right after the second checkpoint
         save(self)
-        if external._checkpoint(self.stem, "json").exists():
+        step = external._checkpoint_step(self.stem)
+        if step is not None and step not in written:
+            written.append(step)
+        if len(written) == 2:
             raise KeyboardInterrupt
 
     monkeypatch.setattr(external._Checkpoint, "_on_rollout_end", save_then_stop)
     stem = tmp_path / "runs" / f"CartPoleNoVel-v1_{method}_seed0"
     with pytest.raises(KeyboardInterrupt):
-        external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=256)
+        external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=128)
     saved = json.loads(external._checkpoint(stem, "json").read_text())
     assert not stem.with_suffix(".json").exists() and saved["rows"]
+    at = saved["step"]  # the second checkpoint: the first one's files are gone
+    names = {path.name.removeprefix(stem.name) for path in tmp_path.glob("runs/*checkpoint*")}
+    assert names == {".checkpoint.json", f".checkpoint.{at}.zip", f".checkpoint.{at}.pkl"}  # VecNormalize
     monkeypatch.undo()
-    record = external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=256)
-    at = int(saved["rows"][-1][0])  # the first rollout end at or past 256 env steps
-    assert 256 <= at < 768 and f"resumed at {at} env steps" in capsys.readouterr().out
+    record = external.run(method, "CartPoleNoVel-v1", 0, 768, tmp_path, n_eval=2, checkpoint_every=128)
+    assert written[0] < at < 768 and f"resumed at {at} env steps" in capsys.readouterr().out
     assert record["env_steps"] >= 768 and record["wall_s"] > saved["wall_s"]
     rows = stem.with_suffix(".csv").read_text().splitlines()[1:]
     assert [float(x) for x in rows[0].split(",")] == saved["rows"][0] and len(rows) > len(saved["rows"])
