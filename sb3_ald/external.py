@@ -46,7 +46,7 @@ BUDGETS = {
 # What every method's envs need (a preset's own env_wrapper comes first): MiniGrid's observations are a
 # dict with a text mission; the image alone is the task.
 WRAPPERS = {"MiniGrid-MemoryS7-v0": "minigrid.wrappers.ImgObsWrapper"}
-# env steps between a run's checkpoints (RecurrentPPO on MiniGrid: about 20 minutes on two cores)
+# env steps between a run's checkpoints (RecurrentPPO on MiniGrid: about 12 minutes on two cores)
 CHECKPOINT_EVERY = 50_000
 
 
@@ -126,8 +126,8 @@ class _Checkpoint(BaseCallback):
             return
         self.last = self.num_timesteps
         self.stem.parent.mkdir(parents=True, exist_ok=True)
-        # each file is written aside and renamed, so a run stopped mid-write keeps its last checkpoint
-        # whole; the JSON goes last, and a resume reads the others only once it names this checkpoint
+        # the model and statistics go to files of their own step, and the JSON that names them is written
+        # aside and renamed in last, so a run stopped mid-write still resumes from its previous checkpoint
         step = self.num_timesteps
         self.model.save(_checkpoint(self.stem, f"{step}.zip"))
         env = self.model.get_env()
@@ -156,10 +156,9 @@ def _checkpoint_step(stem: Path) -> int | None:
 
 
 def _remove_checkpoint_files(stem: Path, step: int | None = None) -> None:
-    """The checkpoint's files: those of env step `step`, or all of them."""
-    pattern = f"{stem.name}.checkpoint.{'*' if step is None else step}.*"
-    for path in [*stem.parent.glob(pattern), *([] if step is not None else [_checkpoint(stem, "json")])]:
-        path.unlink(missing_ok=True)
+    """Delete the files of the checkpoint at env step `step`, or every checkpoint file of the run."""
+    for path in stem.parent.glob(f"{stem.name}.checkpoint.{'*' if step is None else f'{step}.*'}"):
+        path.unlink()
 
 
 def _resume(stem: Path, config: dict[str, Any], seed: int) -> tuple[Any, _Curve] | None:

@@ -245,6 +245,7 @@ class NumpyActor(_Runtime):
         self._head_w = np.ascontiguousarray(arrays["action_net.weight"].T, dtype=np.float32)
         self._head_b = arrays["action_net.bias"].astype(np.float32)
         self._log_std = arrays["log_std"].astype(np.float32) if "log_std" in arrays else None
+        self._activation = _ACTIVATIONS.get(self.meta.get("activation"))  # looked up once, not per step
         self._policy_layers = self._hidden_layers(arrays, "pi", "policy_mlp")
         if self.has_value:
             self._value_layers = self._hidden_layers(arrays, "vf", "value_mlp")
@@ -263,7 +264,7 @@ class NumpyActor(_Runtime):
         them hold no weights.
         """
         widths = self.meta.get("head_layers", {}).get(head, [])
-        if widths and self.meta.get("activation") not in _ACTIVATIONS:
+        if widths and self._activation is None:
             raise ValueError(
                 f"the numpy runtime runs hidden layers with {sorted(_ACTIVATIONS)}, "
                 f"not {self.meta.get('activation')!r}"
@@ -286,12 +287,10 @@ class NumpyActor(_Runtime):
         ]
 
     def _through(self, hidden: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
-        if layers:
-            activation = _ACTIVATIONS[self.meta["activation"]]
-            for weight, bias in layers:
-                hidden = hidden @ weight
-                hidden += bias
-                activation(hidden, out=hidden)
+        for weight, bias in layers:
+            hidden = hidden @ weight
+            hidden += bias
+            self._activation(hidden, out=hidden)
         return hidden
 
     def _lstm(self, obs: Any, state: State) -> State:
