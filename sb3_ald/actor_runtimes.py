@@ -12,16 +12,18 @@ processes.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
-from sb3_ald.export import actor_metadata, has_value_head, numpy_arrays, numpy_supports
+from sb3_ald.export import actor_metadata, example_observation, has_value_head, numpy_arrays, numpy_supports
 from sb3_ald.observations import map_obs
 from sb3_ald.policies import RecurrentSequencePolicy
-from sb3_ald.runtime import ActorRuntime, NumpyActor
+from sb3_ald.runtime import ActorRuntime, NumpyActor, latency_us
 
 RUNTIMES = ("auto", "numpy", "torch")
 
@@ -104,3 +106,22 @@ def check_runtime(runtime: Any, policy: RecurrentSequencePolicy) -> None:
     why = _numpy_refusal(policy) if runtime == "numpy" else None
     if why is not None:
         raise ValueError(f"actor_runtime='numpy' cannot run {type(policy).__name__}: {why}")
+
+
+def check_actor_latency(
+    runtime: str | RuntimeFactory,
+    policy: RecurrentSequencePolicy,
+    observation_space: spaces.Space,
+    budget_us: float,
+) -> dict[str, float]:
+    """The actor's p50 / p99 step latency at batch 1 on this machine; a ValueError if p99 is over budget."""
+    actor = copy.deepcopy(policy).cpu().requires_grad_(False)
+    acting = make_runtime(runtime, actor, seed=0)
+    measured = latency_us(acting, example_observation(observation_space))
+    if measured["p99_us"] > budget_us:
+        raise ValueError(
+            f"actor_latency_budget_us={budget_us:g}: the actor ({type(actor).__name__} through the "
+            f"{type(acting).__name__} runtime) takes {measured['p99_us']:.1f} us per step at p99 "
+            f"(p50 {measured['p50_us']:.1f} us) on this machine; use a smaller actor or a faster runtime"
+        )
+    return measured

@@ -1,19 +1,20 @@
 """Acting through an actor pool: VMPO's (and so ALD's) second producer of trajectory batches.
 
-:class:`PoolActing` is mixed into :class:`~sb3_ald.vmpo.VMPO`. It starts the pool for a ``learn()``,
-sends it the newest published parameters, and turns the trajectories that arrive into the same
-:class:`~sb3_ald.buffers.TrajectoryBatch` the learner gets from batched acting, running SB3's
-callbacks once per env step on the way. The learner, runner, replay and distill workers cannot tell
-who produced a batch.
+VMPO acts in one of two ways: over a VecEnv in the main process (SB3's ``collect_rollouts``, which
+keeps SB3's acting state: ``_last_obs``, the callbacks' ``locals``), or through a :class:`PoolActing`
+made for one ``learn()``. It owns the pool and all of its state; the algorithm hands it the newest
+published parameters and a hook that counts each trajectory's env steps through SB3's callbacks.
+Both ways give the learner the same :class:`~sb3_ald.buffers.TrajectoryBatch`, so the learner,
+runner, replay and distill workers cannot tell who produced a batch.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
+from collections.abc import Callable
 
 import gymnasium as gym
-from stable_baselines3.common.callbacks import BaseCallback
+import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
@@ -21,117 +22,92 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 
 from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
 from sb3_ald.actor_pool import ActorPool, ProcessActorPool
-from sb3_ald.actor_runtimes import make_runtime
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.export import example_observation
-from sb3_ald.observations import index_obs
 from sb3_ald.ray_pool import RayActorPool
-from sb3_ald.runtime import latency_us
+from sb3_ald.stats import ActorRates, MetricMeans
 
 _POLL_S = 0.05
 
+Published = tuple[int, dict[str, th.Tensor]]  # (version, whole state dict)
+
 
 class PoolActing:
-    """The actor-pool side of VMPO's loop; it uses the algorithm's acting state and callbacks."""
+    """An actor pool, started with the acting parameters, that yields batches of whole trajectories.
 
-    _actor_pool: ActorPool | None
-    _pool_carry: Trajectory | None
+    :param spec: what each actor is made from (env spec, policy, rollout length, runtime).
+    :param actors: ``"processes"`` or ``"ray"``.
+    :param n_actors: actors in the pool; a batch holds at most one trajectory of each.
+    :param max_restarts: replacements of dead actors allowed before the pool raises.
+    :param seed: the pool's seed (each actor's env and sampling derive from it).
+    :param device: where batches are put for the learner.
+    """
 
-    def _start_actors(self) -> None:
-        assert self.env is not None
-        spec = ActorSpec(
-            env_spec(self.env, self.actors),
-            self.policy_class,  # type: ignore[arg-type]
-            self.policy_kwargs,
-            self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
-            self.n_steps,
-            self.actor_runtime,
-        )
-        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
-        pool = pool_class(spec, self.n_actors, self.max_actor_restarts, self.seed)
-        self._actor_pool, self._pool_carry = pool, None
-        self._refresh_acting_policy()
-        pool.start({k: v.cpu() for k, v in self.acting_policy.state_dict().items()}, self._acting_version)
-        self._pool_version = self._acting_version
+    def __init__(
+        self,
+        spec: ActorSpec,
+        actors: str,
+        n_actors: int,
+        max_restarts: int,
+        seed: int | None,
+        device: th.device,
+    ) -> None:
+        pool_class = ProcessActorPool if actors == "processes" else RayActorPool
+        self.pool: ActorPool = pool_class(spec, n_actors, max_restarts, seed)
+        self.n_actors = n_actors
+        self.device = device
+        self.version = 0  # of the parameters the actors were last sent
+        self.rates = ActorRates()  # env steps per CPU second of each actor: the paper's actor SPS
+        self.stats = MetricMeans()
+        self._carry: Trajectory | None = None  # arrived, but its actor already is in the group
 
-    def _check_actor_latency(self, budget_us: float) -> None:
-        """Refuse an actor whose p99 step latency at batch 1, on this machine, is over the budget."""
-        policy = copy.deepcopy(self.policy).cpu().requires_grad_(False)
-        runtime = make_runtime(self.actor_runtime, policy, seed=0)
-        measured = latency_us(runtime, example_observation(self.observation_space))
-        self.actor_latency = measured
-        if measured["p99_us"] > budget_us:
-            raise ValueError(
-                f"actor_latency_budget_us={budget_us:g}: the actor ({type(policy).__name__} through the "
-                f"{type(runtime).__name__} runtime) takes {measured['p99_us']:.1f} us per step at p99 "
-                f"(p50 {measured['p50_us']:.1f} us) on this machine; use a smaller actor or a faster runtime"
-            )
+    def start(self, published: Published) -> None:
+        """Start the actors with these parameters (CPU tensors travel to processes and Ray)."""
+        version, params = published
+        self.pool.start({k: v.cpu() for k, v in params.items()}, version)
+        self.version = version
 
-    def _stop_actors(self) -> None:
-        pool, self._actor_pool = self._actor_pool, None
-        if pool is not None:
-            pool.stop()
+    def publish(self, published: Published | None) -> None:
+        """Send the actors newer parameters, as one whole state dict; a version sent already is skipped."""
+        if published is not None and published[0] != self.version:
+            self.pool.publish(published[1], published[0])
+            self.version = published[0]
 
-    def _broadcast(self) -> None:
-        """Send the newest published parameters to the actors, as one whole state dict."""
-        published = self._published
-        if published is not None and published[0] != self._pool_version:
-            assert self._actor_pool is not None
-            self._actor_pool.publish(published[1], published[0])
-            self._pool_version = published[0]
-
-    def _collect_from_actors(self, callback: BaseCallback) -> TrajectoryBatch | None:
-        """The next trajectories, at most one per actor, as one batch; None if a callback stopped training.
+    def collect(
+        self,
+        newest: Callable[[], Published | None],
+        on_trajectory: Callable[[Trajectory], bool],
+        check: Callable[[], None],
+    ) -> TrajectoryBatch | None:
+        """The next trajectories, at most one per actor, as one batch; None if ``on_trajectory`` said stop.
 
         The group closes when every actor has sent one or when an actor sends again (its next
         trajectory opens the next group), so the learner runner still sees each actor's
-        trajectories in order. Callbacks run once per env step of each trajectory as it arrives.
+        trajectories in order. ``newest`` gives the parameters to broadcast while waiting,
+        ``on_trajectory`` counts each trajectory as it arrives (SB3's callbacks), and ``check``
+        re-raises what failed in the learner's threads.
         """
-        pool = self._actor_pool
-        assert pool is not None
-        callback.on_rollout_start()
         group: list[Trajectory] = []
         while len(group) < self.n_actors:
-            self._broadcast()
-            trajectory, self._pool_carry = self._pool_carry, None
+            self.publish(newest())
+            trajectory, self._carry = self._carry, None
             if trajectory is None:
-                trajectory = pool.next(_POLL_S)
-                self._check_workers()
+                trajectory = self.pool.next(_POLL_S)
+                check()
                 if trajectory is None:
                     continue
             if any(t.actor_id == trajectory.actor_id for t in group):
-                self._pool_carry = trajectory
+                self._carry = trajectory
                 break
             group.append(trajectory)
-            if not self._on_trajectory(trajectory, callback):
+            self.rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
+            self.stats.record({"train/policy_lag": self.version - trajectory.version})
+            if not on_trajectory(trajectory):
                 return None
-        callback.on_rollout_end()
         return trajectory_batch(group, self.device)
 
-    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
-        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
-        self._actor_rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
-        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
-        self._pool_stats.record({"train/policy_lag": self._pool_version - trajectory.version})
-        dones = trajectory.dones
-        for t in range(trajectory.n_steps):
-            self.num_timesteps += 1
-            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
-            callback.update_locals(
-                {
-                    "infos": infos,
-                    "dones": step_dones,
-                    "rewards": trajectory.rewards[t : t + 1],
-                    "actions": trajectory.actions[t : t + 1],
-                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
-                    "actor_id": trajectory.actor_id,
-                }
-            )
-            if not callback.on_step():
-                return False
-            self._update_info_buffer(infos, step_dones)
-        return True
+    def stop(self) -> None:
+        """Stop every actor (idempotent)."""
+        self.pool.stop()
 
 
 def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:

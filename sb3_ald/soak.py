@@ -60,8 +60,9 @@ class _Faults(BaseCallback):
 
     def _on_step(self) -> bool:
         now = time.monotonic()
-        pool = self.model._actor_pool
-        if pool is not None:
+        acting = self.model._pool_acting
+        if acting is not None:
+            pool = acting.pool
             self.restarts, self.lost_steps = pool.restarts, pool.lost_steps
             if now >= self._next_kill and (pids := pool.pids):
                 try:

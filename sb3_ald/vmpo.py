@@ -37,9 +37,9 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 from torch import nn
 
-from sb3_ald.actor import Trajectory
-from sb3_ald.actor_pool import ACTOR_KINDS, ActorPool, preloaded_start_method
-from sb3_ald.actor_runtimes import RuntimeFactory, check_runtime
+from sb3_ald.actor import ActorSpec, Trajectory
+from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
+from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import DiagGaussian, env_actions, make_distribution
 from sb3_ald.learner import Learner
@@ -69,10 +69,10 @@ from sb3_ald.policies import (
     cat_states,
     index_state,
 )
-from sb3_ald.pool_acting import PoolActing, pool_env
+from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
 from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wrapper_class
 from sb3_ald.ray_pool import check_ray_installed
-from sb3_ald.stats import ActorRates, MetricMeans, Throughput
+from sb3_ald.stats import MetricMeans, Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 _ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
@@ -112,7 +112,7 @@ def _positive(name: str, value: float, allow_zero: bool = False) -> None:
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
-class VMPO(PoolActing, OnPolicyAlgorithm):
+class VMPO(OnPolicyAlgorithm):
     """V-MPO (Song et al., 2019) with V-trace (Espeholt et al., 2018) and PopArt (Hessel et al., 2019).
 
     :param policy: "LstmPolicy", "GTrXLPolicy", "AsymmetricPolicy" or a policy class.
@@ -400,7 +400,9 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self._dual_lr(self.lr_schedule(1)))
         check_runtime(self.actor_runtime, self.policy)
         if self.actor_latency_budget_us is not None:
-            self._check_actor_latency(self.actor_latency_budget_us)
+            self.actor_latency = check_actor_latency(
+                self.actor_runtime, self.policy, self.observation_space, self.actor_latency_budget_us
+            )
         self._setup_learner_loop()
 
     def _setup_learner_loop(self) -> None:
@@ -422,11 +424,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         self._acting_version = 0
         self._acting_state: Any = None
         self._runner_states: list[Any] = []
-        self._actor_pool: ActorPool | None = None
-        self._pool_version = 0
-        self._pool_carry: Trajectory | None = None  # arrived, but its actor already is in the group
-        self._actor_rates = ActorRates()
-        self._pool_stats = MetricMeans()
+        self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
 
     @staticmethod
     def _frozen_copy(policy: RecurrentSequencePolicy) -> RecurrentSequencePolicy:
@@ -449,10 +447,7 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             "_published",
             "_acting_state",
             "_runner_states",
-            "_actor_pool",
-            "_pool_carry",
-            "_actor_rates",
-            "_pool_stats",
+            "_pool_acting",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -655,8 +650,8 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
 
         With an actor pool, gather the next trajectories from the actors instead.
         """
-        if self._actor_pool is not None:
-            return self._collect_from_actors(callback)
+        if self._pool_acting is not None:
+            return self._collect_from_actors(self._pool_acting, callback)
         self._refresh_acting_policy()
         policy, device, n_envs = self.acting_policy, self.device, env.num_envs
         dist, space = policy.action_dist, self.observation_space
@@ -733,6 +728,62 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
             initial_state=initial_state,
             env_ids=th.arange(n_envs),
         )
+
+    def _start_actors(self) -> None:
+        """Start an actor pool for this ``learn()`` with the newest acting parameters."""
+        assert self.env is not None
+        spec = ActorSpec(
+            env_spec(self.env, self.actors),
+            self.policy_class,  # type: ignore[arg-type]
+            self.policy_kwargs,
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            self.n_steps,
+            self.actor_runtime,
+        )
+        acting = PoolActing(spec, self.actors, self.n_actors, self.max_actor_restarts, self.seed, self.device)
+        self._pool_acting = acting
+        self._refresh_acting_policy()
+        acting.start((self._acting_version, self.acting_policy.state_dict()))
+
+    def _stop_actors(self) -> None:
+        acting, self._pool_acting = self._pool_acting, None
+        if acting is not None:
+            acting.stop()
+
+    def _collect_from_actors(self, acting: PoolActing, callback: BaseCallback) -> TrajectoryBatch | None:
+        """The pool's next batch, its env steps counted by the callbacks; None if one stopped training."""
+        callback.on_rollout_start()
+        batch = acting.collect(
+            lambda: self._published,
+            lambda trajectory: self._on_trajectory(trajectory, callback),
+            self._check_workers,
+        )
+        if batch is not None:
+            callback.on_rollout_end()
+        return batch
+
+    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
+        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
+        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
+        dones = trajectory.dones
+        for t in range(trajectory.n_steps):
+            self.num_timesteps += 1
+            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
+            callback.update_locals(
+                {
+                    "infos": infos,
+                    "dones": step_dones,
+                    "rewards": trajectory.rewards[t : t + 1],
+                    "actions": trajectory.actions[t : t + 1],
+                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
+                    "actor_id": trajectory.actor_id,
+                }
+            )
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, step_dones)
+        return True
 
     def _truncation_values(
         self, final_observations: th.Tensor, truncated: np.ndarray, state: Any
@@ -1004,13 +1055,13 @@ class VMPO(PoolActing, OnPolicyAlgorithm):
         actor_sps, _, _ = self._acting_time.pop()
         _, learner_sps, _ = self._learner.work.pop()
         _, _, learner_starved = self._learner.starved.pop()
-        if self._actor_pool is not None:
+        if (acting := self._pool_acting) is not None:
             # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
-            actor_sps, actor_sps_sum = self._actor_rates.pop()
+            actor_sps, actor_sps_sum = acting.rates.pop()
             self.logger.record("time/actor_sps_sum", actor_sps_sum)
-            self.logger.record("actors/restarts", self._actor_pool.restarts)
-            self.logger.record("actors/lost_steps", self._actor_pool.lost_steps)
-            for key, value in self._pool_stats.pop().items():
+            self.logger.record("actors/restarts", acting.pool.restarts)
+            self.logger.record("actors/lost_steps", acting.pool.lost_steps)
+            for key, value in acting.stats.pop().items():
                 self.logger.record(key, value)
         self.logger.record("time/actor_sps", actor_sps)
         self.logger.record("time/learner_sps", learner_sps)

@@ -137,7 +137,7 @@ class Kill(BaseCallback):
 
     def _on_step(self) -> bool:
         if not self.killed and self.num_timesteps > self.after:
-            os.kill(self.model._actor_pool.pids[0], signal.SIGKILL)
+            os.kill(self.model._pool_acting.pool.pids[0], signal.SIGKILL)
             self.killed = True
         return True
 
@@ -364,12 +364,25 @@ def test_processes_learn_with_sb3_semantics(tmp_path):
     assert np.isfinite(mean_return)
 
 
+class SentVersions(BaseCallback):
+    """Records, at each env step, the version of the parameters the actor pool last sent."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.versions: list[int] = []
+
+    def _on_step(self) -> bool:
+        self.versions.append(self.model._pool_acting.version)
+        return True
+
+
 @pytest.mark.parametrize("policy, policy_kwargs", [("LstmPolicy", {}), ("GTrXLPolicy", SMALL_GTRXL)])
 def test_vmpo_baselines_run_on_actor_processes(policy, policy_kwargs):
     model = make_vmpo(policy, policy_kwargs=policy_kwargs, target_update_interval=1)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
-    model.learn(800)
-    assert model._n_updates > 0 and model._pool_version > 0
+    sent = SentVersions()
+    model.learn(800, callback=sent)
+    assert model._n_updates > 0 and max(sent.versions) > 0  # the actors got the learner's parameters
     assert any(not th.equal(v, model.policy.state_dict()[k]) for k, v in before.items())
     assert children() == []
 
@@ -502,7 +515,7 @@ class KillRayActor(BaseCallback):
         if self.handles is None and self.num_timesteps > self.after:
             import ray
 
-            self.handles = self.model._actor_pool.handles
+            self.handles = self.model._pool_acting.pool.handles
             ray.kill(self.handles[0])
         return True
 
