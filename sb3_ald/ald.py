@@ -222,7 +222,7 @@ class ALD(VMPO):
             after_step=self._after_distill_step,
             learning_rate=self._distill_lr,
         )
-        self._offer_actor()
+        self._publish_actor()
 
     def _distill_lr(self) -> float:
         """The actor's distillation rate: its own, else the learner's schedule at the current progress."""
@@ -256,7 +256,7 @@ class ALD(VMPO):
     def _publish_loaded(self) -> None:
         """The learner's target from the learner, the acting copy from the actor."""
         self._publish_target()
-        self._offer_actor()
+        self._publish_actor()
 
     @contextmanager
     def _consistent(self) -> Iterator[None]:
@@ -375,9 +375,9 @@ class ALD(VMPO):
 
     def _after_distill_step(self, count: int) -> None:
         if count % self.actor_update_interval == 0:
-            self._offer_actor()
+            self._publish_actor()
 
-    def _offer_actor(self) -> None:
+    def _publish_actor(self) -> None:
         """Publish the actor to the acting copy, between two distill steps, with the learner's PopArt
         statistics.
 
@@ -391,7 +391,7 @@ class ALD(VMPO):
                 self.policy.value_net.set_statistics(learner.mu, learner.nu, learner.count)
                 return self._snapshot(self.policy)
 
-        self._offer_acting(snapshot)
+        self._publish_acting(snapshot)
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
@@ -399,7 +399,9 @@ class ALD(VMPO):
             self.logger.record(key, value)
         _, distill_sps, _ = self._distiller.work.pop()
         self.logger.record("time/distill_sps", distill_sps)
-        self.logger.record("time/learner_paced", self._learner.paced.pop()[2])  # waiting for distillation
+        self.logger.record(
+            "time/learner_paced", self._learner_loop.paced.pop()[2]
+        )  # waiting for distillation
         self.logger.record("train/dprl_ratio", self._dprl() if self._pacer.learned else 0.0)
         self.logger.record("train/skipped_distill_steps", self._distiller.skipped)
         super().dump_logs(iteration)

@@ -25,7 +25,7 @@ class LearnerError(RuntimeError):
     """The learner thread failed; the original exception is the cause."""
 
 
-class Learner:
+class LearnerLoop:
     """Batches prepared rollouts and runs `update` on them, inline or in its own thread.
 
     :param prepare: the runner pass over one rollout, in production order.

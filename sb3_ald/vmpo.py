@@ -42,7 +42,7 @@ from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import DiagGaussian, env_actions, make_distribution
-from sb3_ald.learner import Learner
+from sb3_ald.learner import LearnerLoop
 from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
     NonFiniteError,
@@ -411,7 +411,7 @@ class VMPO(OnPolicyAlgorithm):
         # are V-MPO's target network, refreshed together from the online model.
         self.acting_policy = self._frozen_copy(self.policy)
         self.target_policy = self._frozen_copy(self.learner_model)
-        self._learner = Learner(
+        self._learner_loop = LearnerLoop(
             self._prepare, self._learner_update, self.batch_size, self.queue_size, self._after_learner_update
         )
         self._train_stats = MetricMeans()
@@ -439,7 +439,7 @@ class VMPO(OnPolicyAlgorithm):
             "dual_optimizer",
             "acting_policy",
             "target_policy",
-            "_learner",
+            "_learner_loop",
             "_train_stats",
             "_acting_time",
             "_params_lock",
@@ -505,7 +505,7 @@ class VMPO(OnPolicyAlgorithm):
 
     def _resume_state(self) -> dict[str, Any]:
         return {
-            "learner": self._learner.state_dict(),
+            "learner": self._learner_loop.state_dict(),
             "runner_states": self._runner_states,
             "acting_state": self._acting_state,
             "acting_policy": self.acting_policy.state_dict(),
@@ -520,7 +520,7 @@ class VMPO(OnPolicyAlgorithm):
         }
 
     def _load_resume_state(self, state: dict[str, Any]) -> None:
-        self._learner.load_state_dict(state["learner"])
+        self._learner_loop.load_state_dict(state["learner"])
         self._runner_states, self._acting_state = state["runner_states"], state["acting_state"]
         self.acting_policy.load_state_dict(state["acting_policy"])
         self._acting_version, self._published = state["acting_version"], state["published"]
@@ -603,7 +603,7 @@ class VMPO(OnPolicyAlgorithm):
 
     def _start_workers(self) -> None:
         if self.async_learner:
-            self._learner.start()
+            self._learner_loop.start()
         if self.actors != "vecenv":
             self._start_actors()
 
@@ -611,23 +611,23 @@ class VMPO(OnPolicyAlgorithm):
         """A ``learn()`` that ends normally trains on every rollout it counted before it returns."""
         self._stop_actors()
         if self.async_learner:
-            self._learner.drain()
+            self._learner_loop.drain()
 
     def _stop_workers(self) -> None:
         try:
             self._stop_actors()
         finally:
-            self._learner.stop()
+            self._learner_loop.stop()
 
     def _check_workers(self) -> None:
         """Re-raise what failed in a worker thread."""
-        self._learner.check()
+        self._learner_loop.check()
 
     def _submit(self, rollout: TrajectoryBatch) -> None:
         if self.async_learner:
-            self._learner.put(rollout)
+            self._learner_loop.put(rollout)
         else:
-            self._learner.feed(rollout)
+            self._learner_loop.feed(rollout)
 
     def close(self) -> None:
         """Stop the worker threads and any actors, and close the envs (and their subprocesses)."""
@@ -1034,9 +1034,9 @@ class VMPO(OnPolicyAlgorithm):
             self.target_policy.load_state_dict(params)
             return params
 
-        self._offer_acting(snapshot)
+        self._publish_acting(snapshot)
 
-    def _offer_acting(self, take_snapshot: Callable[[], dict[str, th.Tensor]]) -> int:
+    def _publish_acting(self, take_snapshot: Callable[[], dict[str, th.Tensor]]) -> int:
         """Make a whole state dict the acting copy's next parameters, swapped in between rollouts.
 
         The snapshot is taken under the publishing lock, so versions are unique and a newer version
@@ -1053,8 +1053,8 @@ class VMPO(OnPolicyAlgorithm):
         for key, value in self._train_stats.pop().items():
             self.logger.record(key, value)
         actor_sps, _, _ = self._acting_time.pop()
-        _, learner_sps, _ = self._learner.work.pop()
-        _, _, learner_starved = self._learner.starved.pop()
+        _, learner_sps, _ = self._learner_loop.work.pop()
+        _, _, learner_starved = self._learner_loop.starved.pop()
         if (acting := self._pool_acting) is not None:
             # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
             actor_sps, actor_sps_sum = acting.rates.pop()

@@ -439,7 +439,7 @@ def test_a_learner_failure_stops_the_actors(monkeypatch):
     def broken(batch):
         raise RuntimeError("learner broke")
 
-    monkeypatch.setattr(model._learner, "_update", broken)
+    monkeypatch.setattr(model._learner_loop, "_update", broken)
     with pytest.raises(RuntimeError, match="learner broke"):
         model.learn(10_000)
     assert children() == [] and worker_threads() == []

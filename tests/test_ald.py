@@ -117,7 +117,7 @@ def test_synchronous_dprl_and_determinism():
         model = make_ald(async_learner=False, target_dprl=3.0)
         model.learn(512)
         assert model._dprl() >= 3.0
-        assert model._dprl() < 3.0 + 4 * 8 / model._learner.work.total_items * 2  # at most a step over
+        assert model._dprl() < 3.0 + 4 * 8 / model._learner_loop.work.total_items * 2  # at most a step over
         runs.append((params(model.policy), params(model.learner)))
     th.testing.assert_close(runs[0][0], runs[1][0], rtol=0, atol=0)
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)

@@ -156,8 +156,8 @@ def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
 
     def offer():
         for _ in range(50):
-            offers.append((model._offer_acting(snapshot), mine.tick))
-            model._offer_actor()  # the distill workers' path, racing the others
+            offers.append((model._publish_acting(snapshot), mine.tick))
+            model._publish_actor()  # the distill workers' path, racing the others
 
     threads = [threading.Thread(target=offer) for _ in range(8)]
     for thread in threads:
@@ -185,11 +185,11 @@ def test_learn_trains_on_every_counted_rollout_and_the_runner_memory_has_no_hole
         threading.Event().wait(0.02)  # the queue fills while the learner works
         update(batch)
 
-    model._submit, model._learner._update = record, slow_update
+    model._submit, model._learner_loop._update = record, slow_update
     model.learn(320)
     model.learn(320, reset_num_timesteps=False)
-    trained = model._learner.work.total_items + sum(
-        b.n_steps * b.n_trajectories for b in model._learner._accumulator.pending()
+    trained = model._learner_loop.work.total_items + sum(
+        b.n_steps * b.n_trajectories for b in model._learner_loop._accumulator.pending()
     )
     assert trained == model.num_timesteps == 640
     state = model.target_policy.initial_state(4)
@@ -220,7 +220,7 @@ def test_replay_keeps_unnormalised_targets_and_the_actor_follows_the_learner_sca
     with th.no_grad():
         before = model.policy.predict_values(obs, starts, state)
     model.learner.value_net.update(th.full((64,), 50.0))
-    model._offer_actor()
+    model._publish_actor()
     assert model.policy.value_net.mean == model.learner.value_net.mean
     with th.no_grad():
         th.testing.assert_close(model.policy.predict_values(obs, starts, state), before, atol=1e-4, rtol=1e-4)

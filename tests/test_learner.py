@@ -6,7 +6,7 @@ import time
 import torch as th
 
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.learner import Learner
+from sb3_ald.learner import LearnerLoop
 
 DEADLINE_S = 10.0
 
@@ -47,7 +47,9 @@ def test_work_and_pacing_are_counted_apart():
     def after_update():
         clock.now += 10.0
 
-    learner = Learner(lambda r: r, update, batch_size=2, queue_size=2, after_update=after_update, clock=clock)
+    learner = LearnerLoop(
+        lambda r: r, update, batch_size=2, queue_size=2, after_update=after_update, clock=clock
+    )
     learner.feed(rollout())
     learner.feed(rollout())
     assert learner.work.total_items == 12
@@ -56,7 +58,7 @@ def test_work_and_pacing_are_counted_apart():
 
 
 def test_waiting_for_data_counts_as_starved_not_as_work():
-    learner = Learner(lambda r: r, lambda batch: None, batch_size=2, queue_size=2)
+    learner = LearnerLoop(lambda r: r, lambda batch: None, batch_size=2, queue_size=2)
     learner.start()
     try:
         deadline = time.monotonic() + DEADLINE_S
@@ -72,7 +74,7 @@ def test_waiting_for_data_counts_as_starved_not_as_work():
 
 def test_drain_waits_for_every_queued_rollout():
     release = threading.Event()
-    learner = Learner(lambda r: r, lambda batch: release.wait(DEADLINE_S), batch_size=2, queue_size=4)
+    learner = LearnerLoop(lambda r: r, lambda batch: release.wait(DEADLINE_S), batch_size=2, queue_size=4)
     learner.start()
     try:
         for _ in range(3):

@@ -305,7 +305,7 @@ def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
     def broken(batch):
         raise FloatingPointError("boom")
 
-    model._learner._update = broken
+    model._learner_loop._update = broken
     with pytest.raises(LearnerError, match="boom"):
         model.learn(10_000)
     assert worker_threads() == []
