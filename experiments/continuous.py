@@ -12,7 +12,8 @@ mean and std over seeds, wall seconds, the machine, and the date and command of 
 keeps the other methods' results.
 
 Our methods use a Gaussian policy (state-independent log std) and V-MPO's decoupled trust region;
-RecurrentPPO runs rl-zoo3's tuned ``ppo_lstm.yml`` entry for the env (VecNormalize included), which
+RecurrentPPO runs rl-zoo3's tuned ``ppo_lstm.yml`` entry for the env (VecNormalize included, read from
+rl-zoo3's file as ``bench external`` reads it), which
 explores with gSDE (noise that depends on the state and is resampled every 4 steps); ``recurrent-ppo-nosde``
 is the same entry with SB3's state-independent Gaussian noise, as our policies explore, and
 ``recurrent-ppo-actor`` that one again with our actor's shape (one LSTM for policy and value, linear heads),
@@ -44,6 +45,7 @@ import rl_zoo3.import_envs  # noqa: F401  (registers the NoVel envs)
 
 from envs.bench import machine
 from sb3_ald import ALD, VMPO
+from sb3_ald.external import ppo_lstm_settings
 
 RESULTS = Path(__file__).resolve().parent / "results" / "continuous"
 N_ENVS = 8
@@ -60,9 +62,9 @@ OURS = dict(
     vec_env_cls=DummyVecEnv,
 )
 LEARNER = dict(d_model=64, n_layers=2, n_heads=4, head_dim=16, mem_len=32)
-# RecurrentPPO's networks, to tell the model from the algorithm: rl-zoo3's (a critic LSTM of its own, a hidden
-# layer per head), our actor's shape (one LSTM shared by policy and value, linear heads), and one between
-ZOO_SHAPE = dict(enable_critic_lstm=True, net_arch=dict(pi=[64], vf=[64]))
+# RecurrentPPO's networks other than rl-zoo3's (a critic LSTM of its own, a hidden layer per head), to tell
+# the model from the algorithm: our actor's shape (one LSTM shared by policy and value, linear heads), and one
+# between
 SHAPES = {
     "recurrent-ppo-actor": dict(shared_lstm=True, enable_critic_lstm=False, net_arch=dict(pi=[], vf=[])),
     "recurrent-ppo-shared": dict(shared_lstm=True, enable_critic_lstm=False, net_arch=dict(pi=[64], vf=[64])),
@@ -103,30 +105,15 @@ def build(method: str, env_id: str, seed: int) -> Any:
         )
     if method.startswith("recurrent-ppo"):
         from sb3_contrib import RecurrentPPO
-        from torch import nn
 
-        env = VecNormalize(make_vec_env(env_id, n_envs=4, seed=seed))
-        return RecurrentPPO(
-            "MlpLstmPolicy",
-            env,
-            n_steps=1024,
-            gae_lambda=0.95,
-            gamma=0.9,
-            n_epochs=10,
-            ent_coef=0.0,
-            learning_rate=1e-3,
-            clip_range=0.2,
-            use_sde=method == "recurrent-ppo",  # else i.i.d. Gaussian noise, as our policies explore
-            sde_sample_freq=4,
-            policy_kwargs=dict(
-                ortho_init=False,
-                activation_fn=nn.ReLU,
-                lstm_hidden_size=64,
-                **SHAPES.get(method, ZOO_SHAPE),
-            ),
-            seed=seed,
-            device="cpu",
-        )
+        kwargs, normalize, n_envs = ppo_lstm_settings(env_id)  # rl-zoo3's entry, as bench external takes it
+        env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
+        if normalize is not None:
+            env = VecNormalize(env, **normalize)
+        if method != "recurrent-ppo":  # i.i.d. Gaussian noise, as our policies explore
+            kwargs.update(use_sde=False, sde_sample_freq=-1)
+        kwargs["policy_kwargs"] = {**kwargs.get("policy_kwargs", {}), **SHAPES.get(method, {})}
+        return RecurrentPPO("MlpLstmPolicy", env, seed=seed, device="cpu", **kwargs)
     raise ValueError(f"method must be one of {METHODS}, got {method!r}")
 
 
