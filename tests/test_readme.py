@@ -70,3 +70,21 @@ def test_readme_shows_the_committed_claims_and_they_are_current():
     assert claims.markdown(claims.claims(ROOT / "experiments" / "results")) == committed
     readme = (ROOT / "README.md").read_text()
     assert all(line in readme for line in committed.splitlines())
+
+
+def test_readme_shows_the_external_benchmark_table_of_the_committed_runs():
+    """external.md is `bench external --report`'s table of every committed run, and the README shows it."""
+    import json
+
+    from sb3_ald.external import table
+
+    results = ROOT / "experiments" / "results" / "external"
+    committed = (results / "external.md").read_text()
+    envs = list(dict.fromkeys(line.split(" | ")[0].lstrip("| ") for line in committed.splitlines()[2:]))
+    runs = sorted(p for p in (results / "runs").glob("*.json") if re.search(r"_seed\d+\.json$", p.name))
+    records = [json.loads(p.read_text()) for p in runs]  # not a checkpoint of an unfinished run
+    assert {r["env"] for r in records} == set(envs)
+    records.sort(key=lambda r: envs.index(r["env"]))
+    assert table(records) == committed
+    readme = (ROOT / "README.md").read_text()
+    assert all(line in readme for line in committed.splitlines())
