@@ -23,7 +23,6 @@ import numpy as np
 import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
-from torch import nn
 
 from sb3_ald import ALD, VMPO
 from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, register_envs, with_training_statistics
@@ -101,9 +100,6 @@ def run(
     if isinstance(kwargs.get("learning_rate"), str):  # rl-zoo3's "lin_<start>": linear decay to 0
         start = float(kwargs["learning_rate"].removeprefix("lin_"))
         kwargs = {**kwargs, "learning_rate": lambda progress: progress * start}
-    for key in ("policy_kwargs", "learner_policy_kwargs"):  # JSON names an activation: "ReLU" is nn.ReLU
-        if isinstance(kwargs.get(key, {}).get("activation_fn"), str):
-            kwargs[key] = {**kwargs[key], "activation_fn": getattr(nn, kwargs[key]["activation_fn"])}
     policy = kwargs.pop("policy", "LstmPolicy")  # VMPO with "GTrXLPolicy": the ALD learner on its own
     model = cls(policy, env, seed=seed, async_learner=False, **kwargs)
     history: list[dict[str, float]] = []

@@ -147,6 +147,22 @@ def head_layers(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, 
     return layers
 
 
+def activation_class(activation_fn: type[nn.Module] | str) -> type[nn.Module]:
+    """An activation module class, or its name in ``torch.nn`` (``"ReLU"``), as a yaml preset has it."""
+    if isinstance(activation_fn, str):
+        found = getattr(nn, activation_fn, None)
+        if not (isinstance(found, type) and issubclass(found, nn.Module)):
+            raise ValueError(
+                f"activation_fn must be an nn.Module class or its name in torch.nn, got {activation_fn!r}"
+            )
+        return found
+    if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+        raise ValueError(
+            f"activation_fn must be an nn.Module class or its name in torch.nn, got {activation_fn!r}"
+        )
+    return activation_fn
+
+
 class RecurrentSequencePolicy(BasePolicy):
     """Base of the three policies: features extractor, PopArt value head, SB3's ``predict``.
 
@@ -164,7 +180,8 @@ class RecurrentSequencePolicy(BasePolicy):
     :param net_arch: hidden layers between the model's output and its heads, as SB3's ``net_arch``: a
         list of widths for each of the policy and value heads, or ``dict(pi=[...], vf=[...])``. None
         or ``[]`` (the paper's models): each head is one linear layer on the model's output.
-    :param activation_fn: activation after each of those hidden layers.
+    :param activation_fn: activation after each of those hidden layers: a class, or its name in ``torch.nn``
+        (``"ReLU"``), which is how a yaml preset gives it.
     """
 
     #: Whether ALD may use the policy as its learner (the model that is trained and never acts).
@@ -184,11 +201,11 @@ class RecurrentSequencePolicy(BasePolicy):
         log_std_init: float = 0.0,
         state_dependent_std: bool = False,
         net_arch: list[int] | dict[str, list[int]] | None = None,
-        activation_fn: type[nn.Module] = nn.Tanh,
+        activation_fn: type[nn.Module] | str = nn.Tanh,
     ) -> None:
         check_observation_space(observation_space, type(self).__name__)
         self.net_arch = net_arch
-        self.activation_fn = activation_fn
+        self.activation_fn = activation_class(activation_fn)
         self._head_layers = head_layers(net_arch)
         self.action_dist: ActionDistribution = make_distribution(action_space)
         if features_extractor_class is None:

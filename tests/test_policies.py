@@ -182,6 +182,19 @@ def test_bad_net_arch_is_named(net_arch, match):
         LstmPolicy(env.observation_space, env.action_space, lambda _: 1e-3, net_arch=net_arch)
 
 
+def test_activation_fn_may_be_named_as_a_yaml_preset_names_it():
+    env = gym.make("IMaze-9-v0")
+    policy = LstmPolicy(
+        env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[8], activation_fn="ReLU"
+    )
+    assert policy.activation_fn is th.nn.ReLU and type(policy.policy_mlp[1]) is th.nn.ReLU
+    for bad in ("relu", "Linear2", th.nn.functional.relu):
+        with pytest.raises(ValueError, match="activation_fn must be an nn"):
+            LstmPolicy(
+                env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[8], activation_fn=bad
+            )
+
+
 def test_asymmetric_acts_with_the_lstm_and_values_with_the_gtrxl():
     policy, _ = make("asymmetric")
     obs, starts = random_batch(policy)
