@@ -106,22 +106,28 @@ CartPoleNoVel-v1:
   n_distill_workers: 1
   target_dprl: 10.0
 
-# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions): the default
-# entry with observations normalised and rl-zoo3's RecurrentPPO gamma 0.9. Not tuned yet (issue 13).
+# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions), observations
+# normalised and rl-zoo3's RecurrentPPO gamma 0.9. The VMPO entry's settings, the best of what was tried at
+# 100k env steps (issue 13; experiments/results/external/PendulumNoVel-v1_diagnosis.jsonl): T_U 40, V-trace
+# lambda 0.95, a hidden ReLU layer of 64 before each of the actor's heads, gradients clipped at 0.5, tight
+# trust regions on the Gaussian. The GTrXL learner still learns it more slowly than an LSTM does.
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_envs: 8
   n_timesteps: !!float 1e5
-  n_steps: 20
+  n_steps: 40
   batch_size: 8
   n_epochs: 10
   learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
-  vtrace_lambda: 0.8
+  vtrace_lambda: 0.95
   gamma: 0.9
   target_update_interval: 10
-  policy_kwargs: {lstm_hidden_size: 64}
+  max_grad_norm: 0.5
+  eps_alpha_mean: !!float 1e-3
+  eps_alpha_cov: !!float 1e-6
+  policy_kwargs: {lstm_hidden_size: 64, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
   learner_policy: GTrXLPolicy
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   n_distill_workers: 1

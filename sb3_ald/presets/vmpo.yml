@@ -72,22 +72,28 @@ CartPoleNoVel-v1:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
 
-# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions): the default
-# entry with observations normalised and rl-zoo3's RecurrentPPO gamma 0.9. Not tuned yet (issue 13).
+# rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions), observations
+# normalised and rl-zoo3's RecurrentPPO gamma 0.9. The best of what was tried at 100k env steps (issue 13;
+# experiments/results/external/PendulumNoVel-v1_diagnosis.jsonl): credit over longer stretches (T_U 40,
+# V-trace lambda 0.95), a hidden ReLU layer of 64 before each head, gradients clipped at 0.5 and tight trust
+# regions on the Gaussian's mean and std. Still far from RecurrentPPO there.
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   n_envs: 8
   n_timesteps: !!float 1e5
-  n_steps: 20
+  n_steps: 40
   batch_size: 8
   n_epochs: 10
   learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
-  vtrace_lambda: 0.8
+  vtrace_lambda: 0.95
   gamma: 0.9
   target_update_interval: 10
-  policy_kwargs: {lstm_hidden_size: 64}
+  max_grad_norm: 0.5
+  eps_alpha_mean: !!float 1e-3
+  eps_alpha_cov: !!float 1e-6
+  policy_kwargs: {lstm_hidden_size: 64, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
 
 # MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the default entry on MiniGrid's image alone (ImgObsWrapper;
 # its observation is a dict with a text mission). Not tuned yet (issue 13).
