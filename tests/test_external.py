@@ -1,10 +1,13 @@
 """`python -m sb3_ald.bench external`: the three methods side by side on a public benchmark (tiny budget)."""
 
 import json
+import re
 import sys
+from pathlib import Path
 
 import pytest
 
+from sb3_ald import external
 from sb3_ald.bench import main
 
 pytest.importorskip("rl_zoo3")
@@ -72,3 +75,15 @@ def test_an_interrupted_run_goes_on_from_its_checkpoint(method, tmp_path, monkey
     rows = stem.with_suffix(".csv").read_text().splitlines()[1:]
     assert [float(x) for x in rows[0].split(",")] == saved["rows"][0] and len(rows) > len(saved["rows"])
     assert not list(tmp_path.glob("runs/*checkpoint*"))  # a finished run leaves no checkpoint
+
+
+def test_every_committed_run_has_todays_settings_so_the_report_shows_it():
+    """A preset entry that changes without its runs being redone would drop them from `--report`'s table."""
+    runs = Path(external.__file__).resolve().parents[1] / "experiments" / "results" / "external" / "runs"
+    records = [
+        json.loads(p.read_text()) for p in runs.glob("*.json") if re.search(r"_seed\d+\.json$", p.name)
+    ]
+    assert records
+    for record in records:
+        today = {**external.settings(record["method"], record["env"]), "steps": record["config"]["steps"]}
+        assert record["config"] == today, f"{record['env']} {record['method']} seed {record['seed']}"
