@@ -399,9 +399,8 @@ class ALD(VMPO):
             self.logger.record(key, value)
         _, distill_sps, _ = self._distiller.work.pop()
         self.logger.record("time/distill_sps", distill_sps)
-        self.logger.record(
-            "time/learner_paced", self._learner_loop.paced.pop()[2]
-        )  # waiting for distillation
+        # the share of the learner's time spent waiting for distillation
+        self.logger.record("time/learner_paced", self._learner_loop.paced.pop()[2])
         self.logger.record("train/dprl_ratio", self._dprl() if self._pacer.learned else 0.0)
         self.logger.record("train/skipped_distill_steps", self._distiller.skipped)
         super().dump_logs(iteration)

@@ -149,18 +149,12 @@ def head_layers(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, 
 
 def activation_class(activation_fn: type[nn.Module] | str) -> type[nn.Module]:
     """An activation module class, or its name in ``torch.nn`` (``"ReLU"``), as a yaml preset has it."""
-    if isinstance(activation_fn, str):
-        found = getattr(nn, activation_fn, None)
-        if not (isinstance(found, type) and issubclass(found, nn.Module)):
-            raise ValueError(
-                f"activation_fn must be an nn.Module class or its name in torch.nn, got {activation_fn!r}"
-            )
-        return found
-    if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+    found = getattr(nn, activation_fn, None) if isinstance(activation_fn, str) else activation_fn
+    if not (isinstance(found, type) and issubclass(found, nn.Module)):
         raise ValueError(
             f"activation_fn must be an nn.Module class or its name in torch.nn, got {activation_fn!r}"
         )
-    return activation_fn
+    return found
 
 
 class RecurrentSequencePolicy(BasePolicy):
