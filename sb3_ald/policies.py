@@ -148,13 +148,23 @@ def head_layers(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, 
 
 
 def activation_class(activation_fn: type[nn.Module] | str) -> type[nn.Module]:
-    """An activation module class, or its name in ``torch.nn`` (``"ReLU"``), as a yaml preset has it."""
+    """An activation module class, or its name in ``torch.nn`` (``"ReLU"``), as a yaml preset has it.
+
+    The heads build it with no arguments between two layers, so it must keep its input's shape: a
+    module such as ``"Linear"`` or ``"GLU"`` is refused here rather than failing inside the network.
+    """
     found = getattr(nn, activation_fn, None) if isinstance(activation_fn, str) else activation_fn
-    if not (isinstance(found, type) and issubclass(found, nn.Module)):
-        raise ValueError(
-            f"activation_fn must be an nn.Module class or its name in torch.nn, got {activation_fn!r}"
-        )
-    return found
+    if isinstance(found, type) and issubclass(found, nn.Module):
+        probe = th.zeros(2, 4)
+        try:
+            if found()(probe).shape == probe.shape:
+                return found
+        except (TypeError, RuntimeError):
+            pass
+    raise ValueError(
+        "activation_fn must be an nn.Module activation class that takes no arguments and keeps its "
+        f"input's shape (ReLU, Tanh, ELU...), or its name in torch.nn, got {activation_fn!r}"
+    )
 
 
 class RecurrentSequencePolicy(BasePolicy):

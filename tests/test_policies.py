@@ -188,7 +188,7 @@ def test_activation_fn_may_be_named_as_a_yaml_preset_names_it():
         env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[8], activation_fn="ReLU"
     )
     assert policy.activation_fn is th.nn.ReLU and type(policy.policy_mlp[1]) is th.nn.ReLU
-    for bad in ("relu", "Linear2", th.nn.functional.relu):
+    for bad in ("relu", "Linear2", "Linear", "GLU", "MultiheadAttention", th.nn.functional.relu):
         with pytest.raises(ValueError, match="activation_fn must be an nn"):
             LstmPolicy(
                 env.observation_space, env.action_space, lambda _: 1e-3, net_arch=[8], activation_fn=bad
