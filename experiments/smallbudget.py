@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
 from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, register_envs, with_training_statistics
+from sb3_ald.preset import linear_schedules
 
 try:
     from sb3_contrib import RecurrentPPO
@@ -97,9 +98,7 @@ def run(
         }
     cls = ALD if algo == "ald" else VMPO
     shown = dict(kwargs)
-    if isinstance(kwargs.get("learning_rate"), str):  # rl-zoo3's "lin_<start>": linear decay to 0
-        start = float(kwargs["learning_rate"].removeprefix("lin_"))
-        kwargs = {**kwargs, "learning_rate": lambda progress: progress * start}
+    kwargs = linear_schedules(kwargs)  # rl-zoo3's "lin_<start>": linear decay to 0
     policy = kwargs.pop("policy", "LstmPolicy")  # VMPO with "GTrXLPolicy": the ALD learner on its own
     model = cls(policy, env, seed=seed, async_learner=False, **kwargs)
     history: list[dict[str, float]] = []

@@ -33,7 +33,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
-from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs
+from sb3_ald.preset import constructor_kwargs, linear_schedules, load_preset, normalize_kwargs
 
 ENVS = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "popgym-RepeatPreviousEasy-v0", "MiniGrid-MemoryS7-v0")
 METHODS = {"ald": "ALD", "vmpo-lstm": "VMPO-LSTM", "ppo_lstm": "RecurrentPPO"}
@@ -78,9 +78,7 @@ def ppo_lstm_settings(env_id: str) -> tuple[dict[str, Any], dict[str, Any] | Non
     n_envs = entry.pop("n_envs", 1)
     for key in ("n_timesteps", "policy", "normalize"):
         entry.pop(key, None)
-    for key, value in list(entry.items()):
-        if isinstance(value, str) and value.startswith("lin_"):  # rl-zoo3's linear schedules
-            entry[key] = lambda progress, start=float(value[4:]): progress * start
+    entry = linear_schedules(entry)
     if isinstance(entry.get("policy_kwargs"), str):
         entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"dict": dict, "nn": nn})  # as rl-zoo3 does
     return entry, normalize, n_envs

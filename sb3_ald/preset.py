@@ -20,6 +20,8 @@ PRESET_KINDS = ("cpu", "paper")
 
 # rl-zoo3 keys that set up the env or the run, not the algorithm's constructor
 _RUN_KEYS = ("n_timesteps", "env_wrapper", "normalize", "frame_stack", "callback", "vec_env_wrapper")
+# the keys whose "lin_<start>" rl-zoo3 reads as a linear decay from <start> to 0 over the run
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")
 
 
 def preset_file(name: str, preset: str) -> Path:
@@ -42,9 +44,27 @@ def load_preset(name: str, preset: str, env_id: str) -> dict[str, Any]:
     return dict(entry)
 
 
+def linear_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """The entry with each ``"lin_<start>"`` as SB3's ``LinearSchedule`` to 0, as rl-zoo3 reads it."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    read = dict(hyperparams)
+    for key in SCHEDULE_KEYS:
+        value = read.get(key)
+        if isinstance(value, str):
+            kind, _, start = value.partition("_")
+            if kind != "lin":
+                raise ValueError(
+                    f"{key} must be a number or 'lin_<start>' (rl-zoo3's schedule), got {value!r}"
+                )
+            read[key] = LinearSchedule(float(start), 0.0, 1.0)
+    return read
+
+
 def constructor_kwargs(hyperparams: dict[str, Any]) -> dict[str, Any]:
-    """The entry's algorithm arguments: rl-zoo3's run keys (``n_timesteps``, wrappers) left out."""
-    kwargs = {key: value for key, value in hyperparams.items() if key not in _RUN_KEYS}
+    """The entry's algorithm arguments: rl-zoo3's run keys (``n_timesteps``, wrappers) left out, its
+    ``lin_`` schedules read as rl-zoo3 reads them."""
+    kwargs = {key: value for key, value in linear_schedules(hyperparams).items() if key not in _RUN_KEYS}
     for key in ("policy_kwargs", "learner_policy_kwargs"):
         if isinstance(kwargs.get(key), str):
             raise ValueError(

@@ -31,6 +31,25 @@ def test_load_preset_takes_the_env_entry_else_the_default():
         preset_file("sac", "cpu")
 
 
+def test_a_lin_learning_rate_decays_to_zero_over_the_run_as_rl_zoo3_reads_it():
+    kwargs = constructor_kwargs({"learning_rate": "lin_2e-3", "n_steps": 20, "n_timesteps": 1000})
+    model = VMPO(
+        "LstmPolicy",
+        "IMaze-9-v0",
+        n_envs=2,
+        batch_size=2,
+        vec_env_cls=DummyVecEnv,
+        async_learner=False,
+        **kwargs,
+    )
+    assert [model.lr_schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([2e-3, 1e-3, 0.0])
+    model.learn(2 * 20 * 2)  # two rollouts: the second's update is made halfway through the run
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    model.close()
+    with pytest.raises(ValueError, match="learning_rate must be a number or 'lin_<start>'"):
+        constructor_kwargs({"learning_rate": "exp_1e-3"})
+
+
 def test_from_preset_builds_what_the_entry_says():
     model = ALD.from_preset("cpu", "IMaze-9-v0", n_envs=2, seed=3)
     entry = load_preset("ald", "cpu", "IMaze-9-v0")
