@@ -24,6 +24,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ald.actor_runtimes import RuntimeFactory
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
+from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import Distiller, HogwildAdam
 from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, SequenceOutput
 from sb3_ald.sync import Pacer, SharedExclusiveLock
@@ -116,27 +117,18 @@ class ALD(VMPO):
         self.learner_policy_class = _learner_class(learner_policy, self.policy_aliases)
         replay_size = 50 * batch_size if replay_size is None else replay_size
         distill_batch_size = batch_size if distill_batch_size is None else distill_batch_size
-        if not isinstance(n_distill_workers, int) or n_distill_workers < 0:
-            raise ValueError(f"n_distill_workers must be an integer >= 0, got {n_distill_workers!r}")
-        if not isinstance(replay_size, int) or replay_size < batch_size:
-            raise ValueError(
-                f"replay_size must be an integer >= batch_size ({batch_size}), got {replay_size!r}"
-            )
-        if not isinstance(distill_batch_size, int) or distill_batch_size < 1:
-            raise ValueError(f"distill_batch_size must be an integer >= 1, got {distill_batch_size!r}")
-        if not isinstance(actor_update_interval, int) or actor_update_interval < 1:
-            raise ValueError(f"actor_update_interval must be an integer >= 1, got {actor_update_interval!r}")
+        check_int("n_distill_workers", n_distill_workers, 0)
+        check_int("replay_size", replay_size, batch_size, bound=f"batch_size ({batch_size})")
+        check_int("distill_batch_size", distill_batch_size, 1)
+        check_int("actor_update_interval", actor_update_interval, 1)
         for name, value in (
             ("distill_policy_coef", distill_policy_coef),
             ("distill_value_coef", distill_value_coef),
             ("learner_kl_coef", learner_kl_coef),
         ):
-            if value < 0:
-                raise ValueError(f"{name} must be >= 0, got {value!r}")
-        if distill_learning_rate is not None and not distill_learning_rate > 0:
-            raise ValueError(f"distill_learning_rate must be > 0 or None, got {distill_learning_rate!r}")
-        if target_dprl is not None and target_dprl <= 0:
-            raise ValueError(f"target_dprl must be > 0 or None, got {target_dprl!r}")
+            check_positive(name, value, allow_zero=True)
+        check_positive("distill_learning_rate", distill_learning_rate, allow_none=True)
+        check_positive("target_dprl", target_dprl, allow_none=True)
         self.learner_policy_kwargs = dict(learner_policy_kwargs or {})
         self.n_distill_workers = n_distill_workers
         self.replay_size = replay_size

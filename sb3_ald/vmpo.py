@@ -41,6 +41,7 @@ from sb3_ald.actor import ActorSpec, Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.checks import check_fraction, check_int, check_positive
 from sb3_ald.distributions import DiagGaussian, env_actions, make_distribution
 from sb3_ald.learner import LearnerLoop
 from sb3_ald.losses import (
@@ -105,11 +106,6 @@ def _close_progress_bars(callback: BaseCallback) -> None:
 def default_n_envs() -> int:
     """4 envs per CPU core, between 8 and 30 (the paper's N_A)."""
     return min(30, max(8, 4 * (os.cpu_count() or 2)))
-
-
-def _positive(name: str, value: float, allow_zero: bool = False) -> None:
-    if not (value >= 0 if allow_zero else value > 0):
-        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
 class VMPO(OnPolicyAlgorithm):
@@ -243,34 +239,29 @@ class VMPO(OnPolicyAlgorithm):
             ("n_epochs", n_epochs),
             ("queue_size", queue_size),
         ):
-            if not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
-        if not 0.0 <= vtrace_lambda <= 1.0:
-            raise ValueError(f"vtrace_lambda must be in [0, 1], got {vtrace_lambda!r}")
-        for name, value in (("initial_eta", initial_eta), ("initial_alpha", initial_alpha)):
-            _positive(name, value)
+            check_int(name, value, 1)
+        check_fraction("gamma", gamma)
+        check_fraction("vtrace_lambda", vtrace_lambda)
+        check_fraction("top_fraction", top_fraction, allow_zero=False)
         for name, value in (
+            ("initial_eta", initial_eta),
+            ("initial_alpha", initial_alpha),
             ("eps_eta", eps_eta),
             ("eps_alpha", eps_alpha),
             ("eps_alpha_mean", eps_alpha_mean),
             ("eps_alpha_cov", eps_alpha_cov),
         ):
-            _positive(name, value)
-        _positive("vf_coef", vf_coef, allow_zero=True)
-        if dual_learning_rate is not None:
-            _positive("dual_learning_rate", dual_learning_rate)
-        if not 0.0 < top_fraction <= 1.0:
-            raise ValueError(f"top_fraction must be in (0, 1], got {top_fraction!r}")
-        if max_grad_norm is not None:
-            _positive("max_grad_norm", max_grad_norm)
+            check_positive(name, value)
+        check_positive("vf_coef", vf_coef, allow_zero=True)
+        for name, value in (
+            ("dual_learning_rate", dual_learning_rate),
+            ("max_grad_norm", max_grad_norm),
+            ("actor_latency_budget_us", actor_latency_budget_us),
+        ):
+            check_positive(name, value, allow_none=True)
         if actors not in ACTOR_KINDS:
             raise ValueError(f"actors must be one of {ACTOR_KINDS}, got {actors!r}")
-        if not isinstance(max_actor_restarts, (int, np.integer)) or max_actor_restarts < 0:
-            raise ValueError(f"max_actor_restarts must be an integer >= 0, got {max_actor_restarts!r}")
-        if actor_latency_budget_us is not None:
-            _positive("actor_latency_budget_us", actor_latency_budget_us)
+        check_int("max_actor_restarts", max_actor_restarts, 0)
         if actors == "ray":
             check_ray_installed()
         if isinstance(env, str):

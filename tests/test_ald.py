@@ -335,6 +335,12 @@ def test_bad_arguments(kwargs, name):
     assert worker_threads() == []
 
 
+def test_numpy_integers_count_as_integers_as_in_vmpo():
+    model = make_ald(n_distill_workers=np.int64(1), replay_size=np.int64(8), n_epochs=np.int64(2))
+    assert model.n_distill_workers == 1 and model.replay_size == 8 and model.n_epochs == 2
+    model.close()
+
+
 def test_distillation_can_have_its_own_learning_rate():
     model = make_ald(
         learning_rate=lambda progress: 1e-3 * progress, distill_learning_rate=2e-3, async_learner=False

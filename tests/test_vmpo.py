@@ -278,6 +278,11 @@ def test_env_id_builds_subprocess_envs_and_close_stops_them():
         ({"eps_alpha_cov": 0.0}, "eps_alpha_cov"),
         ({"vtrace_lambda": 1.5}, "vtrace_lambda"),
         ({"dual_learning_rate": 0.0}, "dual_learning_rate"),
+        ({"n_epochs": True}, "n_epochs"),  # a bool is not a count
+        ({"eps_eta": "0.1"}, "eps_eta"),  # a string gets the argument's error, not a TypeError
+        ({"top_fraction": 0.0}, "top_fraction"),
+        ({"max_grad_norm": -1.0}, "max_grad_norm"),
+        ({"max_actor_restarts": -1}, "max_actor_restarts"),
     ],
 )
 def test_bad_arguments_fail_before_anything_starts(kwargs, name):
