@@ -85,8 +85,9 @@ MetaFetch-4-v0:
 # rl-zoo3's CartPoleNoVel-v1 (CartPole without velocities; import rl_zoo3.import_envs), at rl-zoo3's
 # RecurrentPPO budget, 100k env steps: observations normalised (VecNormalize, as rl-zoo3's tuned
 # ppo_lstm entry), gamma 0.98, one rollout of 8 envs per batch with 10 gradient steps on it, TD(lambda 0.8)
-# targets, the duals at lr 1e-2; LSTM 64 actor, small GTrXL learner, DpRL 10
-# (experiments/results/external/CartPoleNoVel-v1.md).
+# targets, the duals at lr 1e-2; LSTM 64 actor, DpRL 10. The learner is a one-layer GTrXL of width 128 at lr
+# 5e-4 (the actor distils at 1e-3): 383 / 286 / 487 in 3 seeds, where the two-layer GTrXL of 64 at 1e-3 scored
+# 351 / 298 / 371 (experiments/results/external/external.md; the sweep in CartPoleNoVel-v1_diagnosis.jsonl).
 CartPoleNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -95,14 +96,15 @@ CartPoleNoVel-v1:
   n_steps: 20
   batch_size: 8
   n_epochs: 10
-  learning_rate: !!float 1e-3
+  learning_rate: !!float 5e-4
+  distill_learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.8
   gamma: 0.98
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
   n_distill_workers: 1
   target_dprl: 10.0
 
