@@ -107,7 +107,8 @@ CartPoleNoVel-v1:
 # normalised and rl-zoo3's RecurrentPPO gamma 0.9. The VMPO entry's settings, the best of what was tried at
 # 100k env steps (issue 13; experiments/results/external/PendulumNoVel-v1_diagnosis.jsonl): T_U 40, V-trace
 # lambda 0.95, a hidden ReLU layer of 64 before each of the actor's heads, gradients clipped at 0.5, tight
-# trust regions on the Gaussian. The GTrXL learner still learns it more slowly than an LSTM does.
+# trust regions on the Gaussian; the learner at lr 5e-4 and the actor distilled at 1e-3 (mean -917 in 3 seeds, at
+# 1e-3 for both -961). The GTrXL learner still learns it more slowly than an LSTM does.
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -116,7 +117,8 @@ PendulumNoVel-v1:
   n_steps: 40
   batch_size: 8
   n_epochs: 10
-  learning_rate: !!float 1e-3
+  learning_rate: !!float 5e-4
+  distill_learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.95
   gamma: 0.9
