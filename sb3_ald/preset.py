@@ -52,13 +52,18 @@ def linear_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
     for key in SCHEDULE_KEYS:
         value = read.get(key)
         if isinstance(value, str):
-            kind, _, start = value.partition("_")
-            if kind != "lin":
-                raise ValueError(
-                    f"{key} must be a number or 'lin_<start>' (rl-zoo3's schedule), got {value!r}"
-                )
-            read[key] = LinearSchedule(float(start), 0.0, 1.0)
+            read[key] = LinearSchedule(_linear_start(key, value), 0.0, 1.0)
     return read
+
+
+def _linear_start(key: str, value: str) -> float:
+    kind, _, start = value.partition("_")
+    try:
+        if kind == "lin":
+            return float(start)
+    except ValueError:
+        pass
+    raise ValueError(f"{key} must be a number or 'lin_<start>' (rl-zoo3's schedule), got {value!r}")
 
 
 def constructor_kwargs(hyperparams: dict[str, Any]) -> dict[str, Any]:

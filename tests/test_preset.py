@@ -46,8 +46,9 @@ def test_a_lin_learning_rate_decays_to_zero_over_the_run_as_rl_zoo3_reads_it():
     model.learn(2 * 20 * 2)  # two rollouts: the second's update is made halfway through the run
     assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
     model.close()
-    with pytest.raises(ValueError, match="learning_rate must be a number or 'lin_<start>'"):
-        constructor_kwargs({"learning_rate": "exp_1e-3"})
+    for bad in ("exp_1e-3", "lin_fast", "0.001"):
+        with pytest.raises(ValueError, match="learning_rate must be a number or 'lin_<start>'"):
+            constructor_kwargs({"learning_rate": bad})
 
 
 def test_from_preset_builds_what_the_entry_says():
