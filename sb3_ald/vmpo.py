@@ -154,6 +154,10 @@ class VMPO(OnPolicyAlgorithm):
     :param eps_alpha_cov: KL constraint on a Gaussian policy's covariance (Box actions).
     :param top_fraction: fraction of the batch's advantages V-MPO keeps (the top half).
     :param vf_coef: weight of the (PopArt-normalised) value loss.
+    :param ent_coef: weight of an entropy bonus on the learner's policy, as in SB3's PPO; 0 (the paper's, and
+        V-MPO's: its KL trust region alone keeps the policy from moving too far per step). At small budgets a
+        policy can turn deterministic on a guess and stop exploring (MiniGrid's memory task); the bonus holds
+        it back.
     :param max_grad_norm: gradient clipping; None disables it, as in the paper.
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
         False runs each update inline, deterministically for a fixed seed.
@@ -211,6 +215,7 @@ class VMPO(OnPolicyAlgorithm):
         eps_alpha_cov: float = 5e-5,
         top_fraction: float = 0.5,
         vf_coef: float = 0.5,
+        ent_coef: float = 0.0,
         max_grad_norm: float | None = None,
         async_learner: bool = True,
         queue_size: int = 4,
@@ -253,6 +258,7 @@ class VMPO(OnPolicyAlgorithm):
         ):
             check_positive(name, value)
         check_positive("vf_coef", vf_coef, allow_zero=True)
+        check_positive("ent_coef", ent_coef, allow_zero=True)
         for name, value in (
             ("dual_learning_rate", dual_learning_rate),
             ("max_grad_norm", max_grad_norm),
@@ -297,7 +303,7 @@ class VMPO(OnPolicyAlgorithm):
             n_steps=n_steps,
             gamma=gamma,
             gae_lambda=1.0,
-            ent_coef=0.0,
+            ent_coef=ent_coef,
             vf_coef=vf_coef,
             max_grad_norm=max_grad_norm or 0.0,
             use_sde=False,
@@ -927,6 +933,10 @@ class VMPO(OnPolicyAlgorithm):
         for suffix, kl, alpha in zip(suffixes, vmpo.kl.reshape(-1), vmpo.alpha.reshape(-1), strict=True):
             stats[f"train/kl{suffix}"], stats[f"train/alpha{suffix}"] = kl.item(), alpha.item()
         loss = vmpo.total + self.vf_coef * value_loss
+        if self.ent_coef > 0:
+            entropy = dist.entropy(out.logits[:steps]).mean()
+            loss = loss - self.ent_coef * entropy
+            stats["train/entropy"] = entropy.item()
         regulariser = self._regulariser(batch, out.logits[:steps])
         if regulariser is not None:
             loss = loss + regulariser[0]

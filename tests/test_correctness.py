@@ -47,6 +47,22 @@ def first_rollout(model: VMPO):
     return model.collect_rollouts(model.env, callback, model.n_steps)
 
 
+def test_ent_coef_takes_the_policy_entropy_off_the_loss():
+    model = VMPO("LstmPolicy", vec_env(), n_steps=8, batch_size=4, seed=0, async_learner=False)
+    batch = model._prepare(first_rollout(model))
+    plain, _, stats = model._learner_loss(batch)
+    assert model.ent_coef == 0.0 and "train/entropy" not in stats  # the paper's V-MPO: no bonus
+    model.ent_coef = 0.1
+    bonus, _, stats = model._learner_loss(batch)
+    with th.no_grad():
+        state = model._learner_start_state(batch)
+        out = model.policy.forward_sequence(batch.observations, batch.episode_starts, state)
+        entropy = model.policy.action_dist.entropy(out.logits[: batch.n_steps]).mean()
+    th.testing.assert_close(bonus, plain - 0.1 * entropy)
+    assert stats["train/entropy"] == pytest.approx(entropy.item())
+    model.close()
+
+
 # ---------------------------------------------------------------------- 1. V-trace in VMPO
 def test_vmpo_vtrace_uses_the_target_network_for_rho():
     model = VMPO("LstmPolicy", vec_env(), n_steps=8, batch_size=4, seed=0, async_learner=False)

@@ -283,6 +283,7 @@ def test_env_id_builds_subprocess_envs_and_close_stops_them():
         ({"top_fraction": 0.0}, "top_fraction"),
         ({"max_grad_norm": -1.0}, "max_grad_norm"),
         ({"max_actor_restarts": -1}, "max_actor_restarts"),
+        ({"ent_coef": -0.01}, "ent_coef"),
     ],
 )
 def test_bad_arguments_fail_before_anything_starts(kwargs, name):
