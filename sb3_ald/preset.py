@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from stable_baselines3.common.utils import LinearSchedule
 
 PRESETS = Path(__file__).resolve().parent / "presets"
 PRESET_KINDS = ("cpu", "paper")
@@ -21,7 +22,7 @@ PRESET_KINDS = ("cpu", "paper")
 # rl-zoo3 keys that set up the env or the run, not the algorithm's constructor
 _RUN_KEYS = ("n_timesteps", "env_wrapper", "normalize", "frame_stack", "callback", "vec_env_wrapper")
 # the keys whose "lin_<start>" rl-zoo3 reads as a linear decay from <start> to 0 over the run
-SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")
+_SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")
 
 
 def preset_file(name: str, preset: str) -> Path:
@@ -46,10 +47,8 @@ def load_preset(name: str, preset: str, env_id: str) -> dict[str, Any]:
 
 def linear_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
     """The entry with each ``"lin_<start>"`` as SB3's ``LinearSchedule`` to 0, as rl-zoo3 reads it."""
-    from stable_baselines3.common.utils import LinearSchedule
-
     read = dict(hyperparams)
-    for key in SCHEDULE_KEYS:
+    for key in _SCHEDULE_KEYS:
         value = read.get(key)
         if isinstance(value, str):
             read[key] = LinearSchedule(_linear_start(key, value), 0.0, 1.0)
