@@ -3,7 +3,7 @@
 Each sampler suggests raw values (what the study records) and a converter turns them into constructor
 arguments, so rl-zoo3's report of the best trial reads like a preset entry. The ranges bracket the
 CPU presets: the small-budget settings (batches of one rollout, 10 epochs, lambda 0.8, duals at 1e-2)
-and the paper's (batch 64, one epoch, lambda 1).
+and the paper's (batch 64, one epoch, lambda 1, no entropy bonus).
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ def _suggest_vmpo(trial: optuna.Trial, n_actions: int) -> dict[str, Any]:
         "n_epochs": trial.suggest_categorical("n_epochs", [1, 4, 10, 20]),
         "vtrace_lambda": trial.suggest_categorical("vtrace_lambda", [0.8, 0.9, 0.95, 1.0]),
         "eps_eta": trial.suggest_float("eps_eta", 0.01, 1.0, log=True),
+        # 0 is the paper's V-MPO; an entropy bonus keeps a small-budget policy exploring
+        "ent_coef": trial.suggest_categorical("ent_coef", [0.0, 1e-3, 1e-2]),
         "lstm_hidden_size": trial.suggest_categorical("lstm_hidden_size", [32, 64, 128]),
         # a hidden layer of this width before each head (net_arch), 0 for none (the paper's actor)
         "head_layer": trial.suggest_categorical("head_layer", [0, 64]),

@@ -161,7 +161,15 @@ def test_optimize_samples_ald_and_vmpo_hyperparameters(tmp_path):
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "Number of finished trials:  2" in done.stdout
-    for name in ("target_dprl", "d_model", "n_epochs", "vtrace_lambda", "eps_alpha", "lstm_hidden_size"):
+    for name in (
+        "target_dprl",
+        "d_model",
+        "n_epochs",
+        "vtrace_lambda",
+        "eps_alpha",
+        "lstm_hidden_size",
+        "ent_coef",
+    ):
         assert f"{name}:" in done.stdout, name
     (report,) = (tmp_path / "ald").glob("report_IMaze-9-v0_2-trials-800-random-median_*.csv")
     summary = subprocess.run(
