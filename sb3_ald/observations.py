@@ -27,7 +27,18 @@ def check_observation_space(space: spaces.Space, owner: str) -> None:
     simple = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
     for leaf in leaves:
         if not isinstance(leaf, simple):
-            raise ValueError(f"{owner} supports {SUPPORTED} observation spaces, got {space}")
+            raise ValueError(
+                f"{owner} supports {SUPPORTED} observation spaces, got {space}{_flatten_hint(space)}"
+            )
+
+
+def _flatten_hint(space: spaces.Space) -> str:
+    """What to do with a space gymnasium can flatten (a Tuple, a nested Dict: popgym's Autoencode)."""
+    try:
+        spaces.flatten_space(space)
+    except (NotImplementedError, ValueError, TypeError):
+        return ""
+    return "; gymnasium.wrappers.FlattenObservation turns it into a Box"
 
 
 def map_obs(fn: Callable[[Any], Any], obs: Obs) -> Obs:

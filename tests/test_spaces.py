@@ -147,8 +147,29 @@ def test_a_tuple_observation_space_is_refused_at_construction(algo):
             super().__init__(env)
             self.observation_space = gym.spaces.Tuple([gym.spaces.Discrete(2), gym.spaces.Discrete(3)])
 
-    with pytest.raises(ValueError, match=rf"{algo.__name__} supports .*observation spaces, got Tuple"):
+    with pytest.raises(
+        ValueError, match=rf"{algo.__name__} supports .*observation spaces, got Tuple.*FlattenObservation"
+    ):
         algo("LstmPolicy", TupleObs(SpacesEnv()))
+
+
+def test_a_tuple_observation_space_trains_once_flattened_as_the_error_says():
+    class TupleEnv(gym.Env):
+        observation_space = gym.spaces.Tuple([gym.spaces.Discrete(2), gym.spaces.Discrete(3)])
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return self.observation_space.sample(), {}
+
+        def step(self, action):
+            return self.observation_space.sample(), 0.0, False, False, {}
+
+    env = gym.wrappers.FlattenObservation(TupleEnv())
+    assert env.observation_space.shape == (5,)
+    model = ALD("LstmPolicy", env, n_envs=1, n_steps=4, batch_size=1, seed=0)
+    model.learn(8)
+    assert model.num_timesteps == 8
 
 
 def test_box_actions_are_clipped_when_stepping_and_stored_unclipped():
