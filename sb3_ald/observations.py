@@ -33,7 +33,16 @@ def check_observation_space(space: spaces.Space, owner: str) -> None:
 
 
 def _flatten_hint(space: spaces.Space) -> str:
-    """What to do with a space gymnasium can flatten (a Tuple, a nested Dict: popgym's Autoencode)."""
+    """What to do with a Dict that has text in it (MiniGrid's mission), or a space gymnasium can flatten
+    (a Tuple, a nested Dict: popgym's Autoencode)."""
+    if isinstance(space, spaces.Dict):
+        # gymnasium's Text and MiniGrid's MissionSpace (not a Text) both hold strings
+        text = [key for key, leaf in space.spaces.items() if getattr(leaf.dtype, "kind", None) == "U"]
+        if text:
+            return (
+                f"; gymnasium.wrappers.FilterObservation drops the text keys {text}"
+                " (MiniGrid: minigrid.wrappers.ImgObsWrapper keeps the image alone)"
+            )
     try:
         spaces.flatten_space(space)
     except (NotImplementedError, ValueError, TypeError):

@@ -14,6 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import sb3_ald  # noqa: F401
 from sb3_ald.ald import ALD
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.observations import check_observation_space
 from sb3_ald.policies import CnnLstmPolicy, LstmPolicy
 from sb3_ald.vmpo import VMPO
 
@@ -151,6 +152,20 @@ def test_a_tuple_observation_space_is_refused_at_construction(algo):
         ValueError, match=rf"{algo.__name__} supports .*observation spaces, got Tuple.*FlattenObservation"
     ):
         algo("LstmPolicy", TupleObs(SpacesEnv()))
+
+
+def test_a_dict_with_text_is_refused_with_the_keys_to_drop():
+    space = gym.spaces.Dict(
+        {"image": gym.spaces.Box(0, 255, (7, 7, 3), np.uint8), "mission": gym.spaces.Text(8)}
+    )
+    with pytest.raises(ValueError, match=r"got Dict.*FilterObservation drops the text keys \['mission'\]"):
+        check_observation_space(space, "ALD")
+
+
+def test_minigrid_with_its_mission_is_refused_naming_the_wrapper():
+    pytest.importorskip("minigrid")
+    with pytest.raises(ValueError, match=r"drops the text keys \['mission'\].*ImgObsWrapper"):
+        ALD("LstmPolicy", "MiniGrid-MemoryS7-v0")
 
 
 def test_a_tuple_observation_space_trains_once_flattened_as_the_error_says():
