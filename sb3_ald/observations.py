@@ -28,11 +28,11 @@ def check_observation_space(space: spaces.Space, owner: str) -> None:
     for leaf in leaves:
         if not isinstance(leaf, simple):
             raise ValueError(
-                f"{owner} supports {SUPPORTED} observation spaces, got {space}{_flatten_hint(space)}"
+                f"{owner} supports {SUPPORTED} observation spaces, got {space}{_wrapper_hint(space)}"
             )
 
 
-def _flatten_hint(space: spaces.Space) -> str:
+def _wrapper_hint(space: spaces.Space) -> str:
     """What to do with a Dict that has text in it (MiniGrid's mission), or a space gymnasium can flatten
     (a Tuple, a nested Dict: popgym's Autoencode)."""
     if isinstance(space, spaces.Dict):
