@@ -220,6 +220,7 @@ def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actio
         "n_epochs": 4,
         "vtrace_lambda": 0.8,
         "eps_eta": 0.1,
+        "ent_coef": 0.01,
         "lstm_hidden_size": 64,
         "head_layer": 0,
     }
