@@ -33,6 +33,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+from sb3_ald.paper_envs import machine
 from sb3_ald.preset import constructor_kwargs, linear_schedules, load_preset, normalize_kwargs
 
 ENVS = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "popgym-RepeatPreviousEasy-v0", "MiniGrid-MemoryS7-v0")
@@ -311,6 +312,7 @@ def run(
         "eval_deterministic_std": float(std),
         "train_return_last100": curve.rows[-1][2] if curve.rows else None,
         "date": date.today().isoformat(),
+        "machine": machine(),  # wall-clock compares only within one machine
         "config": config,
     }
     stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")

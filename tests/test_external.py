@@ -9,6 +9,7 @@ import pytest
 
 from sb3_ald import external
 from sb3_ald.bench import main
+from sb3_ald.paper_envs import machine
 
 pytest.importorskip("rl_zoo3")
 pytest.importorskip("sb3_contrib")
@@ -26,6 +27,7 @@ def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
     assert len(runs) == 6 and (tmp_path / "CartPoleNoVel-v1.png").stat().st_size > 0
     record = json.loads(runs[0].read_text())
     assert record["env_steps"] >= 320 and record["eval_deterministic"] > 0 and record["config"]["normalize"]
+    assert record["machine"] == machine()  # wall-clock compares only within one machine
     main(args)  # everything is on disk with the same settings: nothing trains again
     second = capsys.readouterr().out
     assert first.count('"eval_deterministic"') == 6 and '"eval_deterministic"' not in second
