@@ -108,7 +108,9 @@ CartPoleNoVel-v1:
 # 100k env steps (issue 13; experiments/results/external/PendulumNoVel-v1_diagnosis.jsonl): T_U 40, V-trace
 # lambda 0.95, a hidden ReLU layer of 64 before each of the actor's heads, gradients clipped at 0.5, tight
 # trust regions on the Gaussian; the learner at lr 5e-4 and the actor distilled at 1e-3 (mean -917 in 3 seeds, at
-# 1e-3 for both -961). The GTrXL learner still learns it more slowly than an LSTM does.
+# 1e-3 for both -961); no learner-side KL to the actor (learner_kl_coef 0), as the I-Maze and Meta-Fetch CPU
+# entries: held to its lagging actor (at 1) the learner narrows its Gaussian more slowly (mean -736 without it).
+# CartPoleNoVel-v1 keeps the KL: without it 60 / 255 / 276 there (mean 197 against 385).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -129,6 +131,7 @@ PendulumNoVel-v1:
   policy_kwargs: {lstm_hidden_size: 64, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
   learner_policy: GTrXLPolicy
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_kl_coef: 0.0
   n_distill_workers: 1
   target_dprl: 10.0
 
