@@ -342,7 +342,9 @@ class ALD(VMPO):
         return batch.learner_state
 
     def _regulariser(self, batch: TrajectoryBatch, logits: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
-        """KL(pi_A || pi_L), with gradient into the learner only."""
+        """KL(pi_A || pi_L), with gradient into the learner only; at weight 0 (the CPU preset) only logged,
+        so the backward pass does not go through it."""
+        logits = logits if self.learner_kl_coef > 0 else logits.detach()
         kl = self.learner.action_dist.kl(batch.behaviour_logits.detach(), logits).mean()
         return self.learner_kl_coef * kl, {"train/learner_actor_kl": kl.item()}
 

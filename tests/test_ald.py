@@ -88,6 +88,17 @@ def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
     assert logits.grad is not None and not batch.behaviour_logits.requires_grad
 
 
+def test_learner_kl_at_weight_zero_is_logged_but_not_backpropagated():
+    model = make_ald(async_learner=False, learner_kl_coef=0.0)
+    batch = prepared_rollout(model)
+    logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
+    loss, stats = model._regulariser(batch, logits)
+    p = batch.behaviour_logits.softmax(-1)
+    expected = (p * (p.log() - logits.log_softmax(-1))).sum(-1).mean()
+    assert stats["train/learner_actor_kl"] == pytest.approx(expected.item())
+    assert loss.item() == 0.0 and not loss.requires_grad
+
+
 def test_runner_carries_the_learner_memory_across_rollouts():
     """The runner's targets for two consecutive rollouts equal one pass over both (same target net)."""
     model = make_ald(async_learner=False, target_update_interval=1000)
