@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
 from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, register_envs, with_training_statistics
+from sb3_ald.paper_envs import machine
 from sb3_ald.preset import linear_schedules
 
 try:
@@ -192,7 +193,8 @@ def main() -> None:
     gym.logger.min_level = 40
     for seed in args.seed:
         kwargs = {**_preset(args.algo, args.env, args.preset), **json.loads(args.kwargs)}
-        print(json.dumps(run(args.algo, args.env, args.steps, seed, kwargs, args.normalize)), flush=True)
+        result = run(args.algo, args.env, args.steps, seed, kwargs, args.normalize)
+        print(json.dumps(result | {"machine": machine()}), flush=True)  # seconds compare within one machine
 
 
 if __name__ == "__main__":

@@ -81,3 +81,15 @@ def test_from_preset_normalises_observations_as_rl_zoo3_does():
     assert isinstance(model.env, VecNormalize) and model.env.norm_obs and not model.env.norm_reward
     assert model.env.gamma == 0.98 and model.env.num_envs == 2 and model.vtrace_lambda == 0.8
     model.close()
+
+
+@pytest.mark.parametrize("family", ["ald", "vmpo"])
+def test_the_public_benchmark_entries_are_the_same_in_the_paper_and_cpu_presets(family):
+    # rl-zoo3 reads each -conf file on its own and YAML cannot include another file, so these entries
+    # are written twice; a change to one copy must reach the other.
+    from sb3_ald.external import ENVS
+
+    paper = yaml.safe_load(preset_file(family, "paper").read_text())
+    cpu = yaml.safe_load(preset_file(family, "cpu").read_text())
+    for env_id in ("default", *ENVS):
+        assert paper[env_id] == cpu[env_id], f"{family}: the {env_id} entries differ"
