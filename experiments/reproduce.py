@@ -187,6 +187,9 @@ _LAG_PRESET = (
     _ald("ald-value0-dlr2e-3", "the preset, actor lr 2e-3", distill_learning_rate=2e-3),
     _ald("ald-value0-estep", "the preset, importance-weighted E-step", estep_importance_weights=True),
     _ald("ald-value0-novtrace", "the preset, n-step returns (no V-trace)", use_vtrace=False),
+    _ald("ald-value0-replay96", "the preset, replay 3 batches", replay_size=96),
+    _ald("ald-value0-replay256", "the preset, replay 8 batches", replay_size=256),
+    _ald("ald-value0-ka1", "the preset, K_A 1", actor_update_interval=1),
 )
 # Two gradient steps per batch for the learner, ALD's and the GTrXL baseline's.
 _EPOCHS = (
