@@ -42,6 +42,11 @@ def wall(runs: Runs, name: str) -> float:
     return median(runs, name, "wall_s_to_threshold")
 
 
+def first_three(runs: Runs) -> Runs:
+    """Seeds 0-2 only: the issue's targets are medians of three."""
+    return {name: [r for r in records if r["seed"] < 3] for name, records in runs.items()}
+
+
 def _m(value: float) -> str:
     return "missed" if math.isinf(value) else f"{value / 1e6:.2f}M"
 
@@ -67,6 +72,7 @@ def claims(results: Path) -> list[Claim]:
         name: load(results / name)
         for name in (
             "IMaze-9-v0",
+            "IMaze-9-v0-six-seeds",
             "IMaze-9-v0-processes",
             "IMaze-15-v0",
             "IMaze-15-v0-processes",
@@ -87,6 +93,26 @@ def claims(results: Path) -> list[Claim]:
         """A claim is measured once every run it needs is on disk."""
         measured = all(n in need for n in names)
         rows.append((claim, where, rule, numbers() if measured else "-", holds() if measured else None))
+
+    def ratio(runs: Runs) -> float:
+        return steps(runs, "ald") / steps(runs, "vmpo-gtrxl")
+
+    def recovers(runs: Runs, where: str) -> None:
+        add(
+            "ALD recovers the transformer's sample efficiency",
+            where,
+            "ALD's env steps to 0.9 <= 1.25 x GTrXL's",
+            lambda: (
+                f"{ratio(runs):.2f} x"
+                + (f" (seeds 0-2: {ratio(first_three(runs)):.2f} x)" if len(runs["ald"]) > 3 else "")
+            ),
+            lambda: (
+                math.isfinite(steps(runs, "ald")) and steps(runs, "ald") <= 1.25 * steps(runs, "vmpo-gtrxl")
+            ),
+            runs,
+            "ald",
+            "vmpo-gtrxl",
+        )
 
     for env, where in (
         ("IMaze-9-v0", "I-Maze 9, batched acting"),
@@ -114,18 +140,9 @@ def claims(results: Path) -> list[Claim]:
             "vmpo-lstm",
             "asymmetric",
         )
-        add(
-            "ALD recovers the transformer's sample efficiency",
-            where,
-            "ALD's env steps to 0.9 <= 1.25 x GTrXL's",
-            lambda runs=runs: f"{steps(runs, 'ald') / steps(runs, 'vmpo-gtrxl'):.2f} x",
-            lambda runs=runs: (
-                math.isfinite(steps(runs, "ald")) and steps(runs, "ald") <= 1.25 * steps(runs, "vmpo-gtrxl")
-            ),
-            runs,
-            "ald",
-            "vmpo-gtrxl",
-        )
+        recovers(runs, where)
+        if env == "IMaze-9-v0":  # the same two methods again, six seeds in one queue
+            recovers(folders["IMaze-9-v0-six-seeds"], "I-Maze 9, batched acting, 6 seeds (ALD and GTrXL)")
     for folder, where in (
         ("IMaze-9-v0", "I-Maze 9, batched acting"),
         ("IMaze-9-v0-processes", "I-Maze 9, 8 actor processes"),

@@ -52,3 +52,14 @@ def test_claims_writes_the_table(tmp_path):
     assert (tmp_path / "claims.md").read_text() == table
     assert table.startswith("| claim (paper) | where | rule | here | verdict |")
     assert "not measured" in table
+
+
+def test_the_six_seed_queue_is_judged_on_all_six_and_shows_its_first_three(tmp_path):
+    claims = load_experiment("claims")
+    folder = tmp_path / "IMaze-9-v0-six-seeds"
+    # seeds 0-2 alone: medians 0.40M / 0.30M = 1.33 x; all six: 0.35M / 0.30M = 1.17 x
+    write_runs(folder, "ald", [400_000, 390_000, 420_000, 300_000, 310_000, 290_000], [1.0] * 6)
+    write_runs(folder, "vmpo-gtrxl", [300_000] * 6, [1.0] * 6)
+    rows = {w: (n, h) for c, w, _, n, h in claims.claims(tmp_path) if c.startswith("ALD recovers")}
+    assert rows["I-Maze 9, batched acting, 6 seeds (ALD and GTrXL)"] == ("1.17 x (seeds 0-2: 1.33 x)", True)
+    assert rows["I-Maze 9, batched acting"] == ("-", None)  # figure 4's folder is not there
