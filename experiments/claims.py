@@ -43,7 +43,7 @@ def wall(runs: Runs, name: str) -> float:
 
 
 def first_three(runs: Runs) -> Runs:
-    """Seeds 0-2 only: the issue's targets are medians of three."""
+    """Seeds 0-2 only: what a queue of the figures' three seeds would have measured."""
     return {name: [r for r in records if r["seed"] < 3] for name, records in runs.items()}
 
 
@@ -106,9 +106,7 @@ def claims(results: Path) -> list[Claim]:
                 f"{ratio(runs):.2f} x"
                 + (f" (seeds 0-2: {ratio(first_three(runs)):.2f} x)" if len(runs["ald"]) > 3 else "")
             ),
-            lambda: (
-                math.isfinite(steps(runs, "ald")) and steps(runs, "ald") <= 1.25 * steps(runs, "vmpo-gtrxl")
-            ),
+            lambda: math.isfinite(steps(runs, "ald")) and ratio(runs) <= 1.25,
             runs,
             "ald",
             "vmpo-gtrxl",
