@@ -75,13 +75,19 @@ def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_act
     assert th.equal(learner, params(model.learner)) and not th.equal(actor, params(model.policy))
 
 
-def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
-    model = make_ald(async_learner=False, learner_kl_coef=2.0)
+def regulariser_on_random_logits(learner_kl_coef: float):
+    """The regulariser on random learner logits, and KL(pi_A || pi_L) computed by hand."""
+    model = make_ald(async_learner=False, learner_kl_coef=learner_kl_coef)
     batch = prepared_rollout(model)
     logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
     loss, stats = model._regulariser(batch, logits)
     p = batch.behaviour_logits.softmax(-1)
     expected = (p * (p.log() - logits.log_softmax(-1))).sum(-1).mean()
+    return batch, logits, loss, stats, expected
+
+
+def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
+    batch, logits, loss, stats, expected = regulariser_on_random_logits(2.0)
     th.testing.assert_close(loss, 2.0 * expected)
     assert stats["train/learner_actor_kl"] == pytest.approx(expected.item())
     loss.backward()
@@ -89,12 +95,7 @@ def test_learner_kl_regulariser_is_kl_actor_to_learner_into_the_learner():
 
 
 def test_learner_kl_at_weight_zero_is_logged_but_not_backpropagated():
-    model = make_ald(async_learner=False, learner_kl_coef=0.0)
-    batch = prepared_rollout(model)
-    logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
-    loss, stats = model._regulariser(batch, logits)
-    p = batch.behaviour_logits.softmax(-1)
-    expected = (p * (p.log() - logits.log_softmax(-1))).sum(-1).mean()
+    _, _, loss, stats, expected = regulariser_on_random_logits(0.0)
     assert stats["train/learner_actor_kl"] == pytest.approx(expected.item())
     assert loss.item() == 0.0 and not loss.requires_grad
 
