@@ -42,6 +42,11 @@ def wall(runs: Runs, name: str) -> float:
     return median(runs, name, "wall_s_to_threshold")
 
 
+def ratio(runs: Runs) -> float:
+    """ALD's env steps to the threshold over the GTrXL's (medians)."""
+    return steps(runs, "ald") / steps(runs, "vmpo-gtrxl")
+
+
 def first_three(runs: Runs) -> Runs:
     """Seeds 0-2 only: what a queue of the figures' three seeds would have measured."""
     return {name: [r for r in records if r["seed"] < 3] for name, records in runs.items()}
@@ -93,9 +98,6 @@ def claims(results: Path) -> list[Claim]:
         """A claim is measured once every run it needs is on disk."""
         measured = all(n in need for n in names)
         rows.append((claim, where, rule, numbers() if measured else "-", holds() if measured else None))
-
-    def ratio(runs: Runs) -> float:
-        return steps(runs, "ald") / steps(runs, "vmpo-gtrxl")
 
     def recovers(runs: Runs, where: str) -> None:
         add(
