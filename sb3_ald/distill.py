@@ -36,8 +36,11 @@ class HogwildAdam(th.optim.Optimizer):
 
     Threads cannot share ``param.grad`` (one would zero what another accumulates), so each worker
     gets its gradients from ``torch.autograd.grad`` and calls :meth:`apply`; the parameters and the
-    moments are updated in place without a lock, as HOGWILD! does. The state is created up front, so
-    concurrent first steps cannot race on it. ``step`` reads ``param.grad`` for single-threaded use.
+    moments are updated in place without a lock, as HOGWILD! does. The step counts are not: torch's
+    in-place add on a shared tensor can lose an increment between threads, which would leave parameters
+    with different counts (and bias corrections), so they are counted under a lock. The state is created
+    up front, so concurrent first steps cannot race on it. ``step`` reads ``param.grad`` for
+    single-threaded use.
     """
 
     def __init__(
@@ -48,6 +51,7 @@ class HogwildAdam(th.optim.Optimizer):
         eps: float = 1e-8,
     ) -> None:
         super().__init__(params, {"lr": lr, "betas": betas, "eps": eps})
+        self._count_lock = threading.Lock()
         for group in self.param_groups:
             for p in group["params"]:
                 self.state[p] = {
@@ -55,6 +59,10 @@ class HogwildAdam(th.optim.Optimizer):
                     "exp_avg": th.zeros_like(p, memory_format=th.preserve_format),
                     "exp_avg_sq": th.zeros_like(p, memory_format=th.preserve_format),
                 }
+
+    def __setstate__(self, state: dict) -> None:
+        super().__setstate__(state)
+        self._count_lock = threading.Lock()  # a copy or an unpickled optimizer gets its own
 
     @th.no_grad()
     def apply(self, grads: list[th.Tensor | None]) -> None:
@@ -67,8 +75,9 @@ class HogwildAdam(th.optim.Optimizer):
                 if grad is None:
                     continue
                 state = self.state[p]
-                state["step"] += 1
-                step = state["step"].item()
+                with self._count_lock:
+                    state["step"] += 1
+                    step = state["step"].item()
                 state["exp_avg"].mul_(beta1).add_(grad, alpha=1 - beta1)
                 state["exp_avg_sq"].mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
                 denom = (state["exp_avg_sq"] / (1 - beta2**step)).sqrt_().add_(group["eps"])

@@ -1,5 +1,6 @@
 """ALD: the runner, replay, distillation, gradient routing, pacing, and SB3's contract."""
 
+import copy
 import csv
 import threading
 import zipfile
@@ -153,6 +154,34 @@ def test_async_target_dprl_is_held():
     one_step = model.distill_batch_size * model.n_steps
     assert learned > 0
     assert 2.0 * learned <= distilled <= 2.0 * learned + model.n_distill_workers * one_step
+
+
+@pytest.mark.slow
+def test_hogwild_adam_counts_every_step_of_concurrent_workers():
+    # torch's in-place add on a shared tensor loses increments between threads; without the count lock
+    # this ends with some parameters a step or two short (every time, in ~25 s on two cores)
+    params = [th.nn.Parameter(th.zeros(())) for _ in range(4)]
+    optimizer, grads = HogwildAdam(params, lr=1e-3), [th.ones(()) for _ in params]
+    n = 30_000
+
+    def work() -> None:
+        for _ in range(n):
+            optimizer.apply(grads)
+
+    threads = [threading.Thread(target=work) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=600)
+        assert not thread.is_alive(), "a worker did not finish its applies within 600 s"
+    assert {int(optimizer.state[p]["step"]) for p in params} == {2 * n}
+
+
+def test_a_copied_hogwild_adam_still_applies():
+    layer = th.nn.Linear(2, 2)
+    copied = copy.deepcopy(HogwildAdam(layer.parameters(), lr=1e-2))
+    copied.apply([th.ones_like(p) for p in layer.parameters()])
+    assert {int(s["step"]) for s in copied.state.values()} == {1}
 
 
 def test_hogwild_adam_matches_torch_adam():
