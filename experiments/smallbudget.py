@@ -25,9 +25,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
-from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, register_envs, with_training_statistics
+from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, with_training_statistics
 from sb3_ald.paper_envs import machine
 from sb3_ald.preset import linear_schedules
+from sb3_ald.registry import register_envs
 
 try:
     from sb3_contrib import RecurrentPPO

@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
 from sb3_ald.paper_envs import machine
 from sb3_ald.preset import constructor_kwargs, linear_schedules, load_preset, normalize_kwargs
+from sb3_ald.registry import register_envs
 
 ENVS = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "popgym-RepeatPreviousEasy-v0", "MiniGrid-MemoryS7-v0")
 METHODS = {"ald": "ALD", "vmpo-lstm": "VMPO-LSTM", "ppo_lstm": "RecurrentPPO"}
@@ -49,22 +50,6 @@ BUDGETS = {
 WRAPPERS = {"MiniGrid-MemoryS7-v0": "minigrid.wrappers.ImgObsWrapper"}
 # env steps between a run's checkpoints (RecurrentPPO on MiniGrid: about 12 minutes on two cores)
 CHECKPOINT_EVERY = 50_000
-
-
-# the packages whose import registers an id's gymnasium envs, by the id's first word
-ENV_PACKAGES = {"popgym": "popgym", "MiniGrid": "minigrid"}
-
-
-def register_envs(env_id: str) -> None:
-    """Import what registers ``env_id``: rl-zoo3's NoVel envs, popgym's or MiniGrid's."""
-    import importlib
-
-    module = ENV_PACKAGES.get(env_id.split("-")[0], "rl_zoo3.import_envs")
-    extra = "zoo" if module.startswith("rl_zoo3") else "benchmarks"
-    try:
-        importlib.import_module(module)
-    except ImportError as error:
-        raise ImportError(f"{env_id} needs {module}: pip install 'sb3-ald[{extra}]'") from error
 
 
 def ppo_lstm_settings(env_id: str) -> tuple[dict[str, Any], dict[str, Any] | None, int]:

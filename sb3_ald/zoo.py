@@ -27,8 +27,8 @@ except ImportError as error:  # an extra: the base install is the user's package
 
 import sb3_ald  # noqa: F401  (registers the environments)
 from sb3_ald.ald import ALD
-from sb3_ald.external import ENV_PACKAGES, register_envs
 from sb3_ald.preset import PRESETS
+from sb3_ald.registry import register_envs
 from sb3_ald.vmpo import VMPO
 
 EXPERIMENTS = PRESETS
@@ -88,13 +88,12 @@ def _with_default_config(argv: list[str]) -> list[str]:
 
 
 def _register_env_package(argv: list[str]) -> None:
-    """popgym's ids (and MiniGrid's) exist once their package is imported: import it for ``--env``, as
-    ``--gym-packages`` would (which rl-zoo3's video recorder lacks), naming the extra if it is missing."""
+    """rl-zoo3's NoVel ids, popgym's and MiniGrid's exist once their package is imported: import it for
+    ``--env``, as ``--gym-packages`` would (which rl-zoo3's video recorder lacks), naming the extra if it
+    is missing."""
     if "--env" not in argv or argv.index("--env") + 1 == len(argv):
         return
-    env_id = argv[argv.index("--env") + 1]
-    if env_id.split("-")[0] in ENV_PACKAGES:
-        register_envs(env_id)
+    register_envs(argv[argv.index("--env") + 1])
 
 
 def run(entry: Callable[[], None], argv: list[str] | None = None, default_config: bool = False) -> None:

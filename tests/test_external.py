@@ -40,7 +40,7 @@ def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
 
 
 def test_external_names_the_extra_an_env_needs(monkeypatch):
-    from sb3_ald.external import register_envs
+    from sb3_ald.registry import register_envs
 
     monkeypatch.setitem(sys.modules, "popgym", None)  # what an install without popgym imports
     with pytest.raises(ImportError, match=r"sb3-ald\[benchmarks\]"):
