@@ -30,6 +30,7 @@ import numpy as np
 import torch as th
 
 from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
+from sb3_ald.processes import UNGUARDED_EXIT, UnguardedMainError, exit_if_reimporting_main
 
 logger = logging.getLogger("sb3_ald")
 
@@ -238,6 +239,7 @@ class ProcessActorPool(ActorPool):
     """Actors as local processes, one env and one actor copy each, parameters in shared memory."""
 
     def start(self, params: dict[str, th.Tensor], version: int) -> None:
+        exit_if_reimporting_main()
         self._ctx = _context()
         self._params = SharedParameters(params, version, self._ctx)
         self._control = _Control(self.n_actors, self._ctx)
@@ -320,6 +322,8 @@ class ProcessActorPool(ActorPool):
             message = None  # it died without a word (killed)
         if not isinstance(message, Trajectory):
             exitcode = self._reap(actor_id)
+            if exitcode == UNGUARDED_EXIT:
+                raise UnguardedMainError()
             error = f"the actor process ended with exit code {exitcode}" if message is None else message.error
             # the step counter also covers a process killed mid-trajectory, which sends nothing
             self._failed(actor_id, error, self._control.stepped[actor_id] - int(self._received[actor_id]))

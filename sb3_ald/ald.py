@@ -116,6 +116,7 @@ class ALD(VMPO):
         _init_setup_model: bool = True,
     ) -> None:
         self.learner_policy_class = _learner_class(learner_policy, self.policy_aliases)
+        check_int("batch_size", batch_size, 1)  # before the defaults derived from it
         replay_size = 50 * batch_size if replay_size is None else replay_size
         distill_batch_size = batch_size if distill_batch_size is None else distill_batch_size
         check_int("n_distill_workers", n_distill_workers, 0)
@@ -177,10 +178,8 @@ class ALD(VMPO):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
+            _init_setup_model=_init_setup_model,
         )
-        if _init_setup_model:
-            self._setup_model()
 
     @classmethod
     def preset_family(cls, policy: str | type[RecurrentSequencePolicy]) -> str:
@@ -248,9 +247,11 @@ class ALD(VMPO):
         return [*names, "learner", "learner.optimizer"], others
 
     def _publish_loaded(self) -> None:
-        """The learner's target from the learner, the acting copy from the actor."""
+        """The learner's target from the learner, the acting copy from the actor, both as loaded: the
+        actor's PopArt statistics follow the learner's at its next publish, so loading touches only what
+        it loads."""
         self._publish_target()
-        self._publish_actor()
+        self._publish_acting(lambda: self._snapshot(self.policy))
 
     @contextmanager
     def _consistent(self) -> Iterator[None]:

@@ -30,6 +30,12 @@ def check_positive(name: str, value: Any, allow_zero: bool = False, allow_none: 
         raise ValueError(f"{name} must be {accepted}, got {value!r}")
 
 
+def check_rate(name: str, value: Any) -> None:
+    """``value`` is a learning rate > 0, or a schedule (a callable of the progress remaining)."""
+    if not callable(value):
+        check_positive(name, value)
+
+
 def check_fraction(name: str, value: Any, allow_zero: bool = True) -> None:
     """``value`` is in [0, 1] (in (0, 1] without ``allow_zero``)."""
     if not (_real(value) and (0 <= value if allow_zero else 0 < value) and value <= 1):

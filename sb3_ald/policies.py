@@ -360,9 +360,9 @@ class RecurrentSequencePolicy(BasePolicy):
         """
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             raise ValueError(
-                "predict() got a tuple (obs, info), which is what a gymnasium env's reset() returns: pass "
-                "the observation alone (obs, _ = env.reset()); a VecEnv's reset() returns it alone. This is "
-                "the Gym API mixed with SB3's VecEnv API."
+                "predict() got a tuple (obs, info), which is what a gymnasium env's reset() returns: you "
+                "are probably mixing Gym API with SB3 VecEnv API. Pass the observation alone "
+                "(obs, _ = env.reset()); a VecEnv's reset() returns it alone."
             )
         device = self.action_net.weight.device  # BaseModel.device walks the parameters
         shape = self.observation_space.shape

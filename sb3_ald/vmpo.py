@@ -41,7 +41,7 @@ from sb3_ald.actor import ActorSpec, Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.checks import check_fraction, check_int, check_positive
+from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
 from sb3_ald.distributions import DiagGaussian, env_actions, make_distribution
 from sb3_ald.learner import LearnerLoop
 from sb3_ald.losses import (
@@ -52,6 +52,7 @@ from sb3_ald.losses import (
     vmpo_loss,
     vtrace,
 )
+from sb3_ald.non_finite import NonFiniteWarning
 from sb3_ald.observations import (
     assign_obs,
     check_observation_space,
@@ -72,7 +73,9 @@ from sb3_ald.policies import (
 )
 from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
 from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wrapper_class
+from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
+from sb3_ald.registry import register_envs
 from sb3_ald.stats import MetricMeans, Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
@@ -93,6 +96,7 @@ class VMPODuals(nn.Module):
 
 
 _LOG_EVERY_ENV_STEPS = 10_000
+_ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
 
 
 def _close_progress_bars(callback: BaseCallback) -> None:
@@ -236,6 +240,7 @@ class VMPO(OnPolicyAlgorithm):
                 f"policy must be one of {sorted(self.policy_aliases)} or a policy class, got {policy!r}"
             )
         n_envs = default_n_envs() if n_envs is None else n_envs
+        check_rate("learning_rate", learning_rate)
         for name, value in (
             ("n_steps", n_steps),
             ("batch_size", batch_size),
@@ -277,70 +282,66 @@ class VMPO(OnPolicyAlgorithm):
         elif env is not None:
             _check_spaces(env, self)
         self.n_actors = n_envs
+        built: VecEnv | None = None  # the envs this constructor starts: closed if it then fails
         if actors != "vecenv":
             if vec_env_cls is not None:
                 raise ValueError(f"vec_env_cls applies to actors='vecenv' only, got actors={actors!r}")
             if env is not None:
                 env, self.n_actors = pool_env(env, actors, n_envs, seed)
         elif isinstance(env, str):
-            # The spec, not the id: subprocesses need not have imported whatever registered the id.
-            spec = gym.spec(env)
-            vec_env_cls = vec_env_cls or SubprocVecEnv
-            env = make_vec_env(
-                lambda: gym.make(spec),
-                n_envs=n_envs,
+            env = built = _make_envs(env, n_envs, seed, vec_env_cls)
+        try:
+            super().__init__(
+                policy,
+                env,
+                learning_rate=learning_rate,
+                n_steps=n_steps,
+                gamma=gamma,
+                gae_lambda=1.0,
+                ent_coef=ent_coef,
+                vf_coef=vf_coef,
+                max_grad_norm=max_grad_norm or 0.0,
+                use_sde=False,
+                sde_sample_freq=-1,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                policy_kwargs=policy_kwargs,
+                verbose=verbose,
                 seed=seed,
-                vec_env_cls=vec_env_cls,
-                vec_env_kwargs={"start_method": preloaded_start_method()}
-                if vec_env_cls is SubprocVecEnv
-                else None,
+                device=device,
+                _init_setup_model=False,
+                supported_action_spaces=_ACTION_SPACES,
             )
-
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            n_steps=n_steps,
-            gamma=gamma,
-            gae_lambda=1.0,
-            ent_coef=ent_coef,
-            vf_coef=vf_coef,
-            max_grad_norm=max_grad_norm or 0.0,
-            use_sde=False,
-            sde_sample_freq=-1,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-            supported_action_spaces=(spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box),
-        )
-        self.batch_size = batch_size
-        self.target_update_interval = target_update_interval
-        self.n_epochs = n_epochs
-        self.use_vtrace = use_vtrace
-        self.vtrace_lambda = vtrace_lambda
-        self.estep_importance_weights = estep_importance_weights
-        self.dual_learning_rate = dual_learning_rate
-        self.initial_eta = initial_eta
-        self.initial_alpha = initial_alpha
-        self.eps_eta = eps_eta
-        self.eps_alpha = eps_alpha
-        self.eps_alpha_mean = eps_alpha_mean
-        self.eps_alpha_cov = eps_alpha_cov
-        self.top_fraction = top_fraction
-        self.max_grad_norm = max_grad_norm
-        self.async_learner = async_learner
-        self.queue_size = queue_size
-        self.actors = actors
-        self.max_actor_restarts = max_actor_restarts
-        self.actor_runtime = actor_runtime
-        self.actor_latency_budget_us = actor_latency_budget_us
-        self._n_updates = 0  # saved with the model, so a loaded model keeps counting
-        if _init_setup_model:
-            self._setup_model()
+            self.batch_size = batch_size
+            self.target_update_interval = target_update_interval
+            self.n_epochs = n_epochs
+            self.use_vtrace = use_vtrace
+            self.vtrace_lambda = vtrace_lambda
+            self.estep_importance_weights = estep_importance_weights
+            self.dual_learning_rate = dual_learning_rate
+            self.initial_eta = initial_eta
+            self.initial_alpha = initial_alpha
+            self.eps_eta = eps_eta
+            self.eps_alpha = eps_alpha
+            self.eps_alpha_mean = eps_alpha_mean
+            self.eps_alpha_cov = eps_alpha_cov
+            self.top_fraction = top_fraction
+            self.max_grad_norm = max_grad_norm
+            self.async_learner = async_learner
+            self.queue_size = queue_size
+            self.actors = actors
+            self.max_actor_restarts = max_actor_restarts
+            self.actor_runtime = actor_runtime
+            self.actor_latency_budget_us = actor_latency_budget_us
+            self._n_updates = 0  # saved with the model, so a loaded model keeps counting
+            # saved with the model: whether its policy saw VecNormalize's observations, which export carries
+            self.normalized_obs = bool(getattr(self.get_vec_normalize_env(), "norm_obs", False))
+            if _init_setup_model:
+                self._setup_model()
+        except BaseException:
+            if built is not None:
+                _close_env(built)
+            raise
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -361,12 +362,14 @@ class VMPO(OnPolicyAlgorithm):
         """A model with a preset's settings for ``env_id``, as ``python -m sb3_ald.train`` builds it.
 
         :param preset: ``"cpu"`` (what two CPU cores train in minutes) or ``"paper"`` (appendix A).
-        :param env_id: a registered env id; its entry in the preset, else the ``default:`` entry.
+        :param env_id: an env id; its entry in the preset, else the ``default:`` entry. Ids that rl-zoo3,
+            popgym or MiniGrid register are registered first (an ImportError names the extra to install).
         :param overrides: constructor arguments that replace the entry's (``seed``, ``n_envs``, ...).
             The envs are in-process (``DummyVecEnv``, rl-zoo3's default) unless ``vec_env_cls`` says;
             an entry's ``env_wrapper`` and ``normalize`` apply as rl-zoo3 applies them.
             ``policy`` picks the family for VMPO: the LSTM, GTrXL or Asymmetric baseline.
         """
+        register_envs(env_id)  # rl-zoo3's NoVel ids, popgym's, MiniGrid's: what the presets have entries for
         hyperparams = load_preset(cls.preset_family(overrides.get("policy", "LstmPolicy")), preset, env_id)
         kwargs = {**constructor_kwargs(hyperparams), **overrides}
         wrapper, normalize = wrapper_class(hyperparams), normalize_kwargs(hyperparams)
@@ -417,6 +420,7 @@ class VMPO(OnPolicyAlgorithm):
         self._publish_lock = threading.Lock()  # versions are unique and increasing, whoever publishes
         self._published: tuple[int, dict[str, th.Tensor]] | None = None  # (version, state dict)
         self._skipped_updates = 0  # learner updates skipped for a non-finite value
+        self._non_finite = NonFiniteWarning()  # and a warning at the first non-finite reward or obs
         self._skipped_in_a_row = 0
         self._acting_version = 0
         self._acting_state: Any = None
@@ -445,6 +449,7 @@ class VMPO(OnPolicyAlgorithm):
             "_acting_state",
             "_runner_states",
             "_pool_acting",
+            "_non_finite",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -580,6 +585,8 @@ class VMPO(OnPolicyAlgorithm):
                 if iteration % log_interval == 0:
                     self.dump_logs(iteration)
             self._finish_workers()
+            if iteration % log_interval or iteration == 0:  # every learn() logs, however short
+                self.dump_logs(iteration)
         finally:
             self._stop_workers()
 
@@ -681,6 +688,7 @@ class VMPO(OnPolicyAlgorithm):
                 _close_env(env)
                 raise RuntimeError(f"an environment subprocess died: {error!r}") from error
             self.num_timesteps += n_envs
+            self._non_finite.check(rewards, new_obs, self.num_timesteps, "env {}")
             acting_s += time.perf_counter() - began
             reward_buf[t] = th.as_tensor(rewards)
             done_buf[t] = dones
@@ -763,6 +771,8 @@ class VMPO(OnPolicyAlgorithm):
     def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
         """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
         self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
+        new_obs, actor = index_obs(trajectory.observations, slice(1, None)), f"actor {trajectory.actor_id}"
+        self._non_finite.check(trajectory.rewards, new_obs, self.num_timesteps, actor)
         dones = trajectory.dones
         for t in range(trajectory.n_steps):
             self.num_timesteps += 1
@@ -1085,6 +1095,21 @@ def _check_spaces(env: Any, algo: object) -> None:
         make_distribution(env.action_space)
     except ValueError as error:
         raise ValueError(f"{name}: {error}") from None
+
+
+def _make_envs(env_id: str, n_envs: int, seed: int | None, vec_env_cls: type[VecEnv] | None) -> VecEnv:
+    """``n_envs`` envs of an id, in SubprocVecEnv workers forked from the preloaded server by default."""
+    spec = gym.spec(env_id)  # the spec, not the id: workers need not have imported what registered it
+    if vec_env_cls is None or vec_env_cls is SubprocVecEnv:
+        exit_if_reimporting_main()
+        return make_vec_env(
+            lambda: gym.make(spec),
+            n_envs=n_envs,
+            seed=seed,
+            vec_env_cls=subproc_vec_env,  # type: ignore[arg-type]  (SubprocVecEnv, saying why it failed)
+            vec_env_kwargs={"start_method": preloaded_start_method()},
+        )
+    return make_vec_env(lambda: gym.make(spec), n_envs=n_envs, seed=seed, vec_env_cls=vec_env_cls)
 
 
 def _close_env(env: VecEnv) -> None:

@@ -137,7 +137,7 @@ def test_predict_lean_path_equals_the_general_path():
 def test_predict_refuses_the_gym_reset_tuple_with_a_clear_message():
     model = make("vmpo", vec_env("box", "discrete"))
     env = SpacesEnv("box", "discrete")
-    with pytest.raises(ValueError, match="Gym API"):
+    with pytest.raises(ValueError, match="mixing Gym API with SB3 VecEnv API"):
         model.predict(env.reset(seed=0))
 
 
