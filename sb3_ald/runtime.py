@@ -17,7 +17,9 @@ too (:mod:`sb3_ald.acting_runtimes`), so a user can plug their own:
   conventions (one observation gives one action, Box actions clipped to the bounds).
 
 Observations are in the policy's layout (images channel-first, as SB3's ``VecTransposeImage`` makes
-them; channel-last images are transposed here, as ``predict`` does).
+them; channel-last images are transposed here, as ``predict`` does) and raw, as the env gives them:
+where the policy trained behind ``VecNormalize``, the file carries its observation statistics and every
+runtime normalises with them first, as ``VecNormalize.normalize_obs`` does (``normalize_obs`` here).
 """
 
 from __future__ import annotations
@@ -42,9 +44,10 @@ __all__ = [
     "load_actor",
 ]
 
-#: Tag and version of the metadata every exported actor carries (2: hidden layers before the heads).
-FORMAT = {"name": "sb3-ald-actor", "version": 2}
-_READS_VERSIONS = (1, 2)
+#: Tag and version of the metadata every exported actor carries (2: hidden layers before the heads;
+#: 3: VecNormalize's observation statistics, which a runtime of version 2 would ignore).
+FORMAT = {"name": "sb3-ald-actor", "version": 3}
+_READS_VERSIONS = (1, 2, 3)
 
 State = tuple[np.ndarray, np.ndarray]  # (h, c), each [1, B, hidden]
 
@@ -105,6 +108,31 @@ def _features(spec: dict[str, Any], obs: Any) -> np.ndarray:
     return features * np.float32(scale) if scale is not None else features
 
 
+class _ObsNormalizer:
+    """VecNormalize's observation normalisation, from the metadata's ``obs_normalization``.
+
+    As ``VecNormalize.normalize_obs``: clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs) in
+    float64, then float32, so the policy sees the very numbers it saw in training. A Dict observation has
+    statistics for the keys VecNormalize normalised (``norm_obs_keys``) only.
+    """
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        self.clip, epsilon = float(spec["clip_obs"]), float(spec["epsilon"])
+        entries = spec["keys"] if "keys" in spec else {None: spec}  # None: an array observation
+        self.mean = {key: np.asarray(entry["mean"], np.float64) for key, entry in entries.items()}
+        var = {key: np.asarray(entry["var"], np.float64) for key, entry in entries.items()}
+        self.std = {key: np.sqrt(value + epsilon) for key, value in var.items()}
+
+    def _normalize(self, obs: Any, key: str | None) -> np.ndarray:
+        normalized = (np.asarray(obs) - self.mean[key]) / self.std[key]
+        return np.clip(normalized, -self.clip, self.clip).astype(np.float32)
+
+    def __call__(self, obs: Any) -> Any:
+        if not isinstance(obs, Mapping):
+            return self._normalize(obs, None)
+        return {key: self._normalize(part, key) if key in self.mean else part for key, part in obs.items()}
+
+
 def _env_actions(spec: dict[str, Any], actions: np.ndarray) -> np.ndarray:
     if spec["kind"] == "gaussian":
         return np.clip(actions, np.asarray(spec["low"], np.float32), np.asarray(spec["high"], np.float32))
@@ -112,7 +140,8 @@ def _env_actions(spec: dict[str, Any], actions: np.ndarray) -> np.ndarray:
 
 
 class _Runtime:
-    """What all runtimes share: state handling, sampling, and ``step`` with ``predict``'s conventions."""
+    """What all runtimes share: state handling, observation normalisation, sampling, and ``step`` with
+    ``predict``'s conventions."""
 
     meta: dict[str, Any]
 
@@ -130,7 +159,13 @@ class _Runtime:
         self.hidden_size = int(meta["lstm_hidden_size"])
         self.has_value = bool(meta["has_value"])
         self.observation_spec, self.action_spec = meta["observation"], meta["action"]
+        normalization = meta.get("obs_normalization")  # absent: the policy trained on raw observations
+        self._obs_normalizer = None if normalization is None else _ObsNormalizer(normalization)
         self.rng = np.random.default_rng(seed)
+
+    def normalize_obs(self, obs: Any) -> Any:
+        """Observations as the policy saw them in training: VecNormalize's, where it trained behind one."""
+        return obs if self._obs_normalizer is None else self._obs_normalizer(obs)
 
     def initial_state(self, n_envs: int = 1) -> State:
         zeros = np.zeros((1, n_envs, self.hidden_size), np.float32)
@@ -295,7 +330,8 @@ class NumpyActor(_Runtime):
 
     def _lstm(self, obs: Any, state: State) -> State:
         h = self.hidden_size
-        gates = np.concatenate((_features(self.observation_spec, obs), state[0][0]), axis=1) @ self._w
+        features = _features(self.observation_spec, self.normalize_obs(obs))
+        gates = np.concatenate((features, state[0][0]), axis=1) @ self._w
         gates += self._b
         np.tanh(gates, out=gates)
         gates *= self._gate_scale
@@ -324,7 +360,7 @@ class _GraphActor(_Runtime):
     """A runtime over an exported step graph: (obs..., h [B, H], c [B, H]) -> (params, h, c[, value])."""
 
     def _inputs(self, obs: Any) -> list[np.ndarray]:
-        spec = self.observation_spec
+        spec, obs = self.observation_spec, self.normalize_obs(obs)
         parts = [obs[key] for key in spec["keys"]] if spec["kind"] == "dict" else [obs]
         return [np.asarray(part, np.float32) for part in parts]
 

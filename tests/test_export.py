@@ -3,21 +3,26 @@
 import json
 import subprocess
 import sys
+from collections import OrderedDict
 from importlib.util import find_spec
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+import yaml
 from gymnasium import spaces
+from gymnasium.wrappers import FilterObservation
 from helpers import SPACES_ID, action_space, observation_space
-from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize, VecTransposeImage
 
 from sb3_ald import ALD, VMPO
 from sb3_ald.actor import ActorLoop, ActorSpec
 from sb3_ald.actor_runtimes import NumpyMirror, TorchActor, make_runtime
 from sb3_ald.export import example_observation, load_policy, main, numpy_supports, write_actor
 from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
+from sb3_ald.registry import register_envs
 from sb3_ald.runtime import NumpyActor, latency_us, load_actor
 
 needs_onnx = pytest.mark.skipif(
@@ -326,6 +331,161 @@ def test_latency_is_measured_in_microseconds():
     actor = make_runtime("numpy", policy_for("box", "discrete"), seed=0)
     measured = latency_us(actor, example_observation(actor.policy.observation_space), n_steps=50, warmup=5)
     assert 0 < measured["p50_us"] <= measured["p99_us"]
+
+
+# ---------------------------------------------------------------------- VecNormalize's statistics
+@pytest.fixture(scope="module")
+def normalised_model():
+    """A VMPO LSTM actor behind VecNormalize on CartPole, and the VecNormalize, whose statistics come
+    from 200 random steps: far from mean 0 and variance 1, so an actor that skips them acts otherwise."""
+    env = VecNormalize(
+        make_vec_env("CartPole-v1", n_envs=2, seed=0, vec_env_cls=DummyVecEnv), norm_reward=False
+    )
+    model = VMPO(
+        "LstmPolicy", env, n_steps=8, seed=0, async_learner=False, policy_kwargs=dict(lstm_hidden_size=16)
+    )
+    with th.no_grad():
+        for parameter in model.policy.parameters():  # larger than the init, so actions follow the obs
+            parameter.mul_(3.0)
+    env.action_space.seed(0)
+    env.reset()
+    for _ in range(200):
+        env.step(np.array([env.action_space.sample() for _ in range(env.num_envs)]))
+    yield model, env
+    model.close()
+
+
+def cartpole_trajectory(steps: int = 80, n: int = 2, seed: int = 1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(raw observations [n, 4], episode starts [n]) of CartPole under random actions, step by step."""
+    env = make_vec_env("CartPole-v1", n_envs=n, seed=seed, vec_env_cls=DummyVecEnv)
+    env.action_space.seed(seed)
+    obs, starts, trajectory = env.reset(), np.ones(n, bool), []
+    for _ in range(steps):
+        trajectory.append((obs, starts))
+        obs, _, starts, _ = env.step(np.array([env.action_space.sample() for _ in range(n)]))
+    return trajectory
+
+
+def greedy_actions(act, trajectory) -> np.ndarray:
+    """The actions of `act(obs, state, episode_start)`, with predict's signature, along the trajectory."""
+    state, actions = None, []
+    for obs, starts in trajectory:
+        action, state = act(obs, state, starts)
+        actions.append(action)
+    return np.array(actions)
+
+
+def trained_actions(model, env: VecNormalize, trajectory) -> np.ndarray:
+    """What the model does in training: predict on VecNormalize's observations."""
+    return greedy_actions(
+        lambda o, s, e: model.predict(env.normalize_obs(o), s, e, deterministic=True), trajectory
+    )
+
+
+def deployed_actions(path, trajectory) -> np.ndarray:
+    actor = load_actor(path)
+    return greedy_actions(lambda o, s, e: actor.step(o, s, e, deterministic=True), trajectory)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_an_actor_trained_on_normalised_observations_acts_on_raw_ones_as_in_training(
+    fmt, normalised_model, tmp_path
+):
+    model, env = normalised_model
+    trajectory = cartpole_trajectory()
+    expected = trained_actions(model, env, trajectory)
+    path = write_actor(model.policy, tmp_path / "actor", fmt, vec_normalize=env)
+    np.testing.assert_array_equal(deployed_actions(path, trajectory), expected)
+    on_raw = greedy_actions(lambda o, s, e: model.predict(o, s, e, deterministic=True), trajectory)
+    assert np.mean(on_raw != expected) > 0.1  # the statistics matter here
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_a_dict_observation_is_normalised_in_the_keys_vecnormalize_normalised(fmt, tmp_path):
+    env = VecNormalize(
+        DummyVecEnv([lambda: FilterObservation(gym.make(SPACES_ID, obs="dict"), ["cue", "vec"])]),
+        norm_obs_keys=["vec"],
+        clip_obs=3.0,  # some of the normalised values are clipped
+    )
+    env.obs_rms["vec"].update(np.random.default_rng(0).normal([2.0, -1.0, 0.0], [0.5, 2.0, 0.1], (500, 3)))
+    th.manual_seed(0)
+    policy = LstmPolicy(env.observation_space, spaces.Discrete(3), lambda _: 0.0)
+    obs, starts = random_trajectory(policy.observation_space, steps=30, n=2)
+    logits, values = reference(policy, env.normalize_obs(obs), starts)
+    actor = load_actor(write_actor(policy, tmp_path / "actor", fmt, vec_normalize=env))
+    got_logits, got_values = run_runtime(actor, obs, starts)
+    np.testing.assert_allclose(got_logits, logits, **TOLERANCE)
+    np.testing.assert_allclose(got_values, values, **TOLERANCE)
+
+
+def test_the_model_says_whether_it_trained_on_normalised_observations(tmp_path):
+    register_envs("CartPoleNoVel-v1")
+    normalised = ALD.from_preset("cpu", "CartPoleNoVel-v1", n_envs=1, async_learner=False)
+    raw = VMPO("LstmPolicy", DummyVecEnv([lambda: gym.make("CartPole-v1")]), async_learner=False)
+    for model, expected in ((normalised, True), (raw, False)):
+        assert model.normalized_obs is expected
+        model.save(tmp_path / "model.zip")
+        model.close()
+        assert type(model).load(tmp_path / "model.zip", device="cpu").normalized_obs is expected
+
+
+def test_the_export_command_refuses_a_normalised_model_without_its_statistics_and_names_the_file(
+    normalised_model, saved_ald, tmp_path, capsys
+):
+    model, env = normalised_model
+    model.save(tmp_path / "model.zip")
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "model.zip"), str(tmp_path / "actor")])
+    assert f"--vecnormalize {tmp_path / 'model' / 'vecnormalize.pkl'}" in capsys.readouterr().err
+    stats = tmp_path / "stats.pkl"
+    env.save(str(stats))
+    assert main([str(tmp_path / "model.zip"), str(tmp_path / "actor"), "--vecnormalize", str(stats)]) == 0
+    assert "stats.pkl" in capsys.readouterr().out
+    trajectory = cartpole_trajectory()
+    np.testing.assert_array_equal(
+        deployed_actions(tmp_path / "actor.npz", trajectory), trained_actions(model, env, trajectory)
+    )
+    with pytest.raises(SystemExit):  # a model trained on raw observations must not see normalised ones
+        main([str(saved_ald), str(tmp_path / "ald"), "--vecnormalize", str(stats)])
+    assert "trained on raw observations" in capsys.readouterr().err
+    model.save(tmp_path / "old.zip", exclude=["normalized_obs"])  # as models saved before it was recorded
+    with pytest.warns(UserWarning, match="does not say whether"):
+        assert main([str(tmp_path / "old.zip"), str(tmp_path / "old")]) == 0
+
+
+def test_the_export_command_finds_rl_zoo3s_statistics_beside_the_model(normalised_model, tmp_path, capsys):
+    """rl-zoo3 saves logs/<algo>/<env>_<n>/<env>.zip (and best_model.zip), and beside them <env>/ with the
+    run's config.yml and vecnormalize.pkl. Models saved before ALD and VMPO recorded ``normalized_obs``
+    leave the decision to the config."""
+    model, env = normalised_model
+    run = tmp_path / "logs" / "vmpo" / "CartPole-v1_1"
+    params = run / "CartPole-v1"
+    params.mkdir(parents=True)
+    config = OrderedDict(n_envs=2, normalize="dict(norm_obs=True, norm_reward=False)", policy="LstmPolicy")
+    (params / "config.yml").write_text(yaml.dump(config))  # as rl-zoo3 writes it
+    models = [run / "CartPole-v1.zip", run / "best_model.zip"]
+    for path in models:
+        model.save(path, exclude=["normalized_obs"])
+        with pytest.raises(SystemExit):
+            main([str(path), str(tmp_path / "actor")])
+        assert f"--vecnormalize {params / 'vecnormalize.pkl'}" in capsys.readouterr().err
+    env.save(str(params / "vecnormalize.pkl"))
+    trajectory = cartpole_trajectory()
+    expected = trained_actions(model, env, trajectory)
+    for path in models:
+        assert main([str(path), str(tmp_path / path.stem)]) == 0
+        assert str(params / "vecnormalize.pkl") in capsys.readouterr().out
+        np.testing.assert_array_equal(deployed_actions(tmp_path / f"{path.stem}.npz", trajectory), expected)
+    obs = np.concatenate([o for o, _ in cartpole_trajectory(steps=40, n=1)])  # one env's, as one episode
+    np.save(tmp_path / "obs.npy", obs)
+    ran = subprocess.run(  # and the numpy runtime normalises them without torch
+        [sys.executable, "-c", BLOCKED_TORCH, str(tmp_path / "best_model.npz"), str(tmp_path / "obs.npy")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    one_episode = [(o[None], np.array([t == 0])) for t, o in enumerate(obs)]
+    assert json.loads(ran.stdout)["actions"] == trained_actions(model, env, one_episode).ravel().tolist()
 
 
 # ---------------------------------------------------------------------- the seam in the actors
