@@ -12,7 +12,7 @@ from . import ENV_IDS
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m envs", description=__doc__)
     parser.add_argument("--env", default="IMaze-9-v0", choices=ENV_IDS)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)

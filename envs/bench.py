@@ -43,7 +43,7 @@ def steps_per_second(env_id: str, steps: int, seed: int = 0) -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m envs.bench", description=__doc__)
     parser.add_argument("--envs", nargs="+", default=list(ENV_IDS), choices=ENV_IDS)
     parser.add_argument("--steps", type=int, default=200_000)
     parser.add_argument("--repeats", type=int, default=5)

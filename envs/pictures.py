@@ -12,7 +12,7 @@ from . import ENV_IDS
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m envs.pictures", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "images")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)

@@ -33,6 +33,7 @@ import statistics
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from datetime import date
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from sb3_ald.external import ENVS, METHODS, bench_external
 from sb3_ald.paper_envs import machine
 from sb3_ald.policies import GTrXLPolicy, LstmPolicy
 
@@ -307,36 +309,142 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
     return result
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "what", choices=("actor", "learner", "distill", "envs", "pool", "soak", "startup", "external", "all")
-    )
-    parser.add_argument("--env", default="IMaze-9-v0")
-    parser.add_argument("--seconds", type=float, default=2.0, help="wall time per candidate per round")
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8], help="N_D values for distill")
-    parser.add_argument("--env-steps", type=int, default=200_000, help="steps per run for envs")
-    parser.add_argument("--actors", type=int, default=8, help="actors for pool")
-    parser.add_argument("--minutes", type=float, default=10.0, help="soak duration")
-    parser.add_argument("--kill-every", type=float, default=5.0, help="soak: seconds between actor kills")
-    parser.add_argument("--out", type=Path, help="write the figures as JSON here (external: the folder)")
-    parser.add_argument("--envs", nargs="+", help="external: the benchmarks (default: all four)")
-    parser.add_argument("--methods", nargs="+", help="external: ald, vmpo-lstm, ppo_lstm (default: all)")
-    parser.add_argument("--seeds", type=int, default=3, help="external: seeds per method and env")
-    parser.add_argument("--steps", type=int, help="external: env steps per run (default: each env's budget)")
-    parser.add_argument(
-        "--report", action="store_true", help="external: tabulate the finished runs on disk, train nothing"
-    )
-    args = parser.parse_args(argv)
-    if args.what == "external":
-        from sb3_ald.external import ENVS, bench_external
+#: Every option a subcommand may take, with its default and help; a subcommand may set its own.
+OPTIONS: dict[str, dict[str, Any]] = {
+    "--env": {"default": "IMaze-9-v0", "help": "the env id (default: %(default)s)"},
+    "--seconds": {
+        "type": float,
+        "default": 2.0,
+        "help": "wall time per candidate per round (default: %(default)s)",
+    },
+    "--rounds": {
+        "type": int,
+        "default": 5,
+        "help": "rounds, in rotating order; medians (default: %(default)s)",
+    },
+    "--workers": {
+        "type": int,
+        "nargs": "+",
+        "metavar": "N_D",
+        "default": [1, 2, 4, 8],
+        "help": "N_D values (default: 1 2 4 8)",
+    },
+    "--env-steps": {"type": int, "default": 200_000, "help": "env steps per run (default: %(default)s)"},
+    "--actors": {"type": int, "default": 8, "help": "actor processes (default: %(default)s)"},
+    "--minutes": {"type": float, "default": 10.0, "help": "how long to soak (default: %(default)s)"},
+    "--kill-every": {
+        "type": float,
+        "default": 5.0,
+        "help": "seconds between actor kills (default: %(default)s)",
+    },
+    "--out": {"type": Path, "help": "write the figures as JSON here"},
+    "--envs": {
+        "nargs": "+",
+        "metavar": "ENV",
+        "default": list(ENVS),
+        "help": f"registered env ids (default: {' '.join(ENVS)})",
+    },
+    "--methods": {
+        "nargs": "+",
+        "choices": list(METHODS),
+        "default": list(METHODS),
+        "metavar": "METHOD",
+        "help": f"of {', '.join(METHODS)} (default: {' '.join(METHODS)})",
+    },
+    "--seeds": {"type": int, "default": 3, "help": "seeds per method and env (default: %(default)s)"},
+    "--steps": {"type": int, "help": "env steps per run (default: each env's budget in sb3_ald.external)"},
+    "--report": {"action": "store_true", "help": "tabulate the finished runs on disk, train nothing"},
+}
 
+
+@dataclass(frozen=True)
+class Subcommand:
+    """What a subcommand measures, the options it reads, and its own settings of some of them."""
+
+    summary: str
+    options: tuple[str, ...]
+    own: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+_FIGURES = ("--env", "--seconds", "--rounds", "--out")
+SUBCOMMANDS = {
+    "actor": Subcommand(
+        "env steps/s of one actor at batch 1, per policy and runtime; step latencies", _FIGURES
+    ),
+    "learner": Subcommand(
+        "agent steps/s of the learner runner and of a learner update, per GTrXL size", _FIGURES
+    ),
+    "distill": Subcommand(
+        "agent steps distilled per second by N_D threads",
+        (*_FIGURES, "--workers"),
+        {"--seconds": {"help": "each N_D value runs seconds x rounds (default: %(default)s)"}},
+    ),
+    "envs": Subcommand(
+        "raw env steps/s of the paper's envs",
+        ("--env-steps", "--rounds", "--out"),
+        {"--rounds": {"help": "runs per env, one seed each; medians (default: %(default)s)"}},
+    ),
+    "pool": Subcommand(
+        "env steps/s from actor pools (processes, Ray), and their start-up", (*_FIGURES, "--actors")
+    ),
+    "soak": Subcommand(
+        "ALD on actor processes while actors are killed, with checkpoints and a resume",
+        ("--env", "--actors", "--minutes", "--kill-every", "--out"),
+    ),
+    "startup": Subcommand(
+        "seconds to the first env step and PSS, per way of building the envs",
+        ("--env", "--rounds", "--out"),
+        {
+            "--rounds": {
+                "help": "fresh interpreters per way, in rotating order; medians (default: %(default)s)"
+            }
+        },
+    ),
+    "external": Subcommand(
+        "ALD, VMPO-LSTM and RecurrentPPO side by side on public memory benchmarks",
+        ("--envs", "--methods", "--seeds", "--steps", "--out", "--report"),
+        {
+            "--out": {
+                "default": Path("experiments/results/external"),
+                "help": "the folder of the runs, the table and the curves (default: %(default)s)",
+            }
+        },
+    ),
+    "all": Subcommand(
+        "actor, learner, distill, envs and pool, in one run",
+        (*_FIGURES, "--workers", "--env-steps", "--actors"),
+        {
+            "--workers": {"help": "distill's N_D values (default: 1 2 4 8)"},
+            "--env-steps": {"help": "envs' steps per run (default: %(default)s)"},
+            "--actors": {"help": "pool's actor processes (default: %(default)s)"},
+        },
+    ),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one subcommand per measurement, each with only the options it reads."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_ald.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    subcommands = parser.add_subparsers(dest="what", required=True, metavar="{" + ",".join(SUBCOMMANDS) + "}")
+    for name, subcommand in SUBCOMMANDS.items():
+        # no abbreviations: `envs --env X` would otherwise set --env-steps
+        sub = subcommands.add_parser(
+            name, help=subcommand.summary, description=f"{subcommand.summary}.", allow_abbrev=False
+        )
+        for option in subcommand.options:
+            sub.add_argument(option, **{**OPTIONS[option], **subcommand.own.get(option, {})})
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    if args.what == "external":
         th.set_num_threads(1)
-        out = args.out or Path("experiments/results/external")
-        bench_external(args.envs or list(ENVS), args.seeds, args.steps, out, args.methods, args.report)
+        bench_external(args.envs, args.seeds, args.steps, args.out, args.methods, args.report)
         return
     if args.what == "soak":
         _report_soak(args)
@@ -360,7 +468,8 @@ def main(argv: list[str] | None = None) -> None:
         unit = {"actor": "env steps/s", "learner": "agent steps/s", "distill": "agent steps/s"}.get(
             name, "env steps/s"
         )
-        print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {args.env})")
+        where = "the paper's envs" if name == "envs" else args.env
+        print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {where})")
         for key, sps in results[name]["median_sps"].items():
             print(f"  {key:60s} {sps:>12,.0f}")
         for key, ratio in results[name].get("ratios", {}).items():

@@ -1,6 +1,7 @@
 """The benchmark commands run and report what they claim to measure (tiny budgets here)."""
 
 import json
+import re
 
 import gymnasium as gym
 import pytest
@@ -123,3 +124,89 @@ def test_the_default_envs_step_in_subprocesses():
         assert 8 <= default_n_envs() <= 30
     finally:
         model.close()
+
+
+#: each subcommand's options and the default its help shows (None: no default to show)
+SUBCOMMAND_OPTIONS = {
+    "actor": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--out": None},
+    "learner": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--out": None},
+    "distill": {
+        "--env": "IMaze-9-v0",
+        "--seconds": "2.0",
+        "--rounds": "5",
+        "--workers": "1 2 4 8",
+        "--out": None,
+    },
+    "envs": {"--env-steps": "200000", "--rounds": "5", "--out": None},
+    "pool": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--actors": "8", "--out": None},
+    "soak": {
+        "--env": "IMaze-9-v0",
+        "--actors": "8",
+        "--minutes": "10.0",
+        "--kill-every": "5.0",
+        "--out": None,
+    },
+    "startup": {"--env": "IMaze-9-v0", "--rounds": "5", "--out": None},
+    "external": {
+        "--envs": "CartPoleNoVel-v1 PendulumNoVel-v1 popgym-RepeatPreviousEasy-v0 MiniGrid-MemoryS7-v0",
+        "--methods": "ald vmpo-lstm ppo_lstm",
+        "--seeds": "3",
+        "--steps": None,
+        "--out": "experiments/results/external",
+        "--report": None,
+    },
+    "all": {
+        "--env": "IMaze-9-v0",
+        "--seconds": "2.0",
+        "--rounds": "5",
+        "--workers": "1 2 4 8",
+        "--env-steps": "200000",
+        "--actors": "8",
+        "--out": None,
+    },
+}
+
+
+def option_helps(help_text: str) -> dict[str, str]:
+    """Each option of an argparse help text -> its help, its wrapped lines joined."""
+    entries: dict[str, str] = {}
+    option = None
+    for line in help_text.split("options:", 1)[1].splitlines():
+        if match := re.match(r"  (--[a-z-]+)", line):
+            option = match.group(1)
+            entries[option] = line
+        elif option is not None and line.strip():
+            entries[option] += line
+    return {option: " ".join(text.split()) for option, text in entries.items()}
+
+
+def test_bench_help_names_the_command_and_its_subcommands(capsys):
+    with pytest.raises(SystemExit) as exited:
+        main(["--help"])
+    assert exited.value.code == 0
+    printed = capsys.readouterr().out
+    assert (
+        printed.startswith("usage: python -m sb3_ald.bench ")
+        and "{" + ",".join(SUBCOMMAND_OPTIONS) + "}" in printed
+    )
+
+
+@pytest.mark.parametrize("subcommand", SUBCOMMAND_OPTIONS)
+def test_each_bench_subcommand_lists_only_its_options_with_their_defaults(subcommand, capsys):
+    with pytest.raises(SystemExit) as exited:
+        main([subcommand, "--help"])
+    assert exited.value.code == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(f"usage: python -m sb3_ald.bench {subcommand} ")
+    helps = option_helps(printed)
+    expected = SUBCOMMAND_OPTIONS[subcommand]
+    assert set(helps) == set(expected)
+    for option, default in expected.items():
+        if default is not None:
+            assert f"(default: {default})" in helps[option], helps[option]
+
+
+def test_a_bench_subcommand_refuses_another_ones_option(capsys):
+    with pytest.raises(SystemExit) as exited:
+        main(["envs", "--env", "IMaze-9-v0"])
+    assert exited.value.code == 2 and "unrecognized arguments: --env" in capsys.readouterr().err
