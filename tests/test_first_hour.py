@@ -130,12 +130,11 @@ def test_ald_names_batch_size_when_batch_size_is_bad():
         ALD("LstmPolicy", "CartPole-v1", batch_size=0, vec_env_cls=DummyVecEnv)
 
 
-def test_from_preset_registers_rl_zoo3s_envs(monkeypatch):
+def test_from_preset_registers_rl_zoo3s_envs():
     pytest.importorskip("rl_zoo3")
-    monkeypatch.delitem(gym.registry, "CartPoleNoVel-v1", raising=False)  # as in a fresh interpreter
-    model = ALD.from_preset("cpu", "CartPoleNoVel-v1", n_envs=2)
-    assert "CartPoleNoVel-v1" in gym.registry and model.get_env().num_envs == 2
-    model.close()
+    build = "from sb3_ald import ALD; print(ALD.from_preset('cpu', 'CartPoleNoVel-v1', n_envs=2).n_envs)"
+    done = subprocess.run([sys.executable, "-c", build], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.split()[-1] == "2", done.stderr[-2000:]
 
 
 def test_an_env_id_another_package_registers_names_the_extra_when_that_package_is_missing(monkeypatch):

@@ -13,7 +13,7 @@ from sb3_ald.processes import UNGUARDED_MESSAGE
 )
 def test_a_script_without_the_main_guard_gets_one_error_that_says_what_to_do(tmp_path, arguments):
     script = tmp_path / "train.py"
-    script.write_text(f'from sb3_ald import ALD\nALD("LstmPolicy", "CartPole-v1", {arguments}).learn(200)\n')
+    script.write_text(f'from sb3_ald import VMPO\nVMPO("LstmPolicy", "CartPole-v1", {arguments}).learn(9)\n')
     done = subprocess.run(
         [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300
     )
@@ -26,9 +26,9 @@ def test_a_script_without_the_main_guard_gets_one_error_that_says_what_to_do(tmp
 def test_the_same_script_with_the_guard_trains(tmp_path):
     script = tmp_path / "train.py"
     script.write_text(
-        "from sb3_ald import ALD\n"
+        "from sb3_ald import VMPO\n"
         'if __name__ == "__main__":\n'
-        '    model = ALD("LstmPolicy", "CartPole-v1", n_envs=2, batch_size=2, n_distill_workers=1)\n'
+        '    model = VMPO("LstmPolicy", "CartPole-v1", n_envs=2, batch_size=2)\n'
         "    model.learn(200)\n"
         "    model.close()\n"
         '    print("trained", model.num_timesteps)\n'

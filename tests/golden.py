@@ -1,0 +1,108 @@
+"""Golden runs: what VMPO-LSTM, VMPO-GTrXL, Asymmetric and ALD compute over a few synchronous updates.
+
+Each run builds its model on a fixed seed, learns inline (``async_learner=False``, one torch thread) on
+IMaze-9 for a handful of rollouts, logging every rollout, and returns what it logged (the ``time/``
+keys, which are clocks, left out), its parameters (``get_parameters``: models, optimizers, duals) and its
+actions on a fixed stretch of observations. A refactor of the learner keeps these. Record them with
+``python tests/golden.py`` (before the refactor; it also saves two of the models, which later code must
+load and act with as they did); ``python tests/golden.py --check`` and tests/test_golden.py compare.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import sb3_ald  # noqa: F401  (registers IMaze-9-v0)
+from sb3_ald import ALD, VMPO
+
+DATA = Path(__file__).resolve().parent / "data"
+GOLDEN = DATA / "golden.pt"
+SAVED = {"ald": DATA / "ald_2026-12-21.zip", "vmpo-lstm": DATA / "vmpo_2026-12-21.zip"}  # saved by that main
+SMALL_GTRXL = {"d_model": 32, "n_layers": 1, "n_heads": 2, "head_dim": 16, "mem_len": 16}
+COMMON = {"n_steps": 8, "batch_size": 4, "n_epochs": 2, "learning_rate": 1e-3, "seed": 0}
+COMMON["async_learner"] = False  # every update inline, in one order
+RUNS: dict[str, tuple[type, str, dict[str, Any]]] = {
+    "vmpo-lstm": (VMPO, "LstmPolicy", {}),
+    "vmpo-gtrxl": (VMPO, "GTrXLPolicy", {"policy_kwargs": SMALL_GTRXL}),
+    "asymmetric": (VMPO, "AsymmetricPolicy", {"policy_kwargs": {"critic_kwargs": SMALL_GTRXL}}),
+    "ald": (ALD, "LstmPolicy", {"learner_policy_kwargs": SMALL_GTRXL, "target_dprl": 2.0}),
+}
+ROLLOUTS = 6  # one learner update of n_epochs gradient steps per rollout (4 envs = batch_size)
+
+
+class Recorder(KVWriter):
+    """An SB3 log output that keeps every dump's values, clocks left out."""
+
+    def __init__(self) -> None:
+        self.dumps: list[dict[str, float]] = []
+
+    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
+        self.dumps.append(
+            {key: float(value) for key, value in key_values.items() if not key.startswith("time/")}
+        )
+
+
+def run(name: str, save_to: Path | None = None) -> dict[str, Any]:
+    """One golden run: its log, parameters and actions (and its model saved at ``save_to``)."""
+    cls, policy, kwargs = RUNS[name]
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # a reduction's order, and so its last bit, depends on the thread count
+    try:
+        env = make_vec_env("IMaze-9-v0", n_envs=4, seed=0, vec_env_cls=DummyVecEnv)
+        model = cls(policy, env, **COMMON, **kwargs)
+        recorder = Recorder()
+        model.set_logger(Logger(folder=None, output_formats=[recorder]))
+        model.learn(ROLLOUTS * 4 * COMMON["n_steps"], log_interval=1)
+        actions = fixed_stretch_actions(model)
+        if save_to is not None:
+            model.save(save_to)
+        model.close()
+    finally:
+        th.set_num_threads(threads)
+    return {"log": recorder.dumps, "parameters": model.get_parameters(), "actions": actions}
+
+
+def fixed_stretch_actions(model: VMPO) -> np.ndarray:
+    """The model's deterministic actions over 12 fixed IMaze-shaped observations, memory carried."""
+    observations = np.random.default_rng(0).random((12, 1, 3, 9), dtype=np.float32)
+    actions, state, starts = [], None, np.ones(1)
+    for obs in observations:
+        action, state = model.predict(obs, state, starts, deterministic=True)
+        actions.append(action)
+        starts = np.zeros(1)
+    return np.concatenate(actions)
+
+
+def max_difference(got: Any, want: Any, where: str = "") -> tuple[float, str]:
+    """The largest absolute difference between two nests of tensors, arrays and numbers, and where."""
+    if isinstance(want, dict):
+        assert set(got) == set(want), f"{where}: keys {sorted(set(got) ^ set(want))} differ"
+        pairs = [max_difference(got[key], want[key], f"{where}/{key}") for key in want]
+    elif isinstance(want, list | tuple):
+        assert len(got) == len(want), f"{where}: {len(got)} items, want {len(want)}"
+        pairs = [max_difference(got[i], w, f"{where}[{i}]") for i, w in enumerate(want)]
+    else:
+        g, w = (th.as_tensor(np.asarray(x, dtype=np.float64)) for x in (got, want))
+        assert g.shape == w.shape, f"{where}: shape {tuple(g.shape)}, want {tuple(w.shape)}"
+        return (float((g - w).abs().max()) if g.numel() else 0.0), where
+    return max(pairs, default=(0.0, where))
+
+
+if __name__ == "__main__":
+    if "--check" in sys.argv:
+        golden = th.load(GOLDEN, weights_only=False)
+        for name in RUNS:
+            difference, where = max_difference(run(name), golden[name])
+            print(f"{name}: max |difference| {difference:.3g} at {where}")
+    else:
+        DATA.mkdir(exist_ok=True)
+        th.save({name: run(name, SAVED.get(name)) for name in RUNS}, GOLDEN)
+        print(f"recorded {GOLDEN} ({GOLDEN.stat().st_size:,} bytes)")
