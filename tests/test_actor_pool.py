@@ -445,6 +445,7 @@ def test_a_learner_failure_stops_the_actors(monkeypatch):
     assert children() == [] and worker_threads() == []
 
 
+@pytest.mark.slow  # a learning run (about 40 s); the Ray pool's learning test stays in the default suite
 def test_the_pool_learns_to_recall():
     """As tests/test_learning.py's recall test, with the trajectories from 4 actor processes."""
     model = VMPO(
