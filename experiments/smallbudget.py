@@ -104,13 +104,13 @@ def run(
     policy = kwargs.pop("policy", "LstmPolicy")  # VMPO with "GTrXLPolicy": the ALD learner on its own
     model = cls(policy, env, seed=seed, async_learner=False, **kwargs)
     history: list[dict[str, float]] = []
-    record = model._train_stats.record
+    record = model.objective.stats.record
 
     def keep(stats: dict[str, float]) -> None:
         history.append(dict(stats))
         record(stats)
 
-    model._train_stats.record = keep  # type: ignore[method-assign]
+    model.objective.stats.record = keep  # type: ignore[method-assign]
     if algo == "ald":
         distill_record = model._distiller.stats.record
         distill_history: list[dict[str, float]] = []

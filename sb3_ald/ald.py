@@ -26,7 +26,8 @@ from sb3_ald.actor_runtimes import RuntimeFactory
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import Distiller, HogwildAdam
-from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy, SequenceOutput
+from sb3_ald.learning.objective import LossTerm
+from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy
 from sb3_ald.sync import Pacer, SharedExclusiveLock
 from sb3_ald.vmpo import VMPO
 
@@ -201,6 +202,9 @@ class ALD(VMPO):
         self.replay = ReplayBuffer(self.replay_size, seed=self.seed)
         inline = not self.async_learner or self.n_distill_workers == 0
         self._pacer = Pacer(_SYNC_DPRL if self.target_dprl is None and inline else self.target_dprl)
+        # the target learner's outputs go to the replay, and wake the distill workers
+        self.runner.sinks += [self.replay.add, lambda _: self._pacer.data_arrived()]
+        self.objective.terms.append(actor_kl_term(self.learner, self.learner_kl_coef))
         self._distill_lock = SharedExclusiveLock()  # workers apply under its shared side
         self._distiller = Distiller(
             self.policy,
@@ -251,7 +255,7 @@ class ALD(VMPO):
         actor's PopArt statistics follow the learner's at its next publish, so loading touches only what
         it loads."""
         self._publish_target()
-        self._publish_acting(lambda: self._snapshot(self.policy))
+        self.channel.publish(lambda: self._snapshot(self.policy))
 
     @contextmanager
     def _consistent(self) -> Iterator[None]:
@@ -316,39 +320,6 @@ class ALD(VMPO):
         self._distiller.check()
         super()._submit(rollout)
 
-    def _initial_runner_state(self, n_envs: int) -> Any:
-        return self.target_policy.initial_state(n_envs)  # the learner's whole state: actors never hold it
-
-    def _runner_start_state(self, rollout: TrajectoryBatch) -> Any:
-        return rollout.learner_state
-
-    def _runner_carried_state(self, final_state: Any) -> Any:
-        return final_state
-
-    def _needs_runner_pass(self) -> bool:
-        return True
-
-    def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
-        """The target learner's logits and values: V-MPO's target, and distillation's.
-
-        The values go to the replay unnormalised: the learner's PopArt statistics move while a
-        trajectory waits there, so the actor normalises them with the statistics of when it samples.
-        """
-        rollout.target_logits = out.logits
-        rollout.target_values = self.target_policy.value_net.unnormalise(out.values)
-        self.replay.add(rollout)
-        self._pacer.data_arrived()
-
-    def _learner_start_state(self, batch: TrajectoryBatch) -> Any:
-        return batch.learner_state
-
-    def _regulariser(self, batch: TrajectoryBatch, logits: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
-        """KL(pi_A || pi_L), with gradient into the learner only; at weight 0 (the CPU preset) only logged,
-        so the backward pass does not go through it."""
-        logits = logits if self.learner_kl_coef > 0 else logits.detach()
-        kl = self.learner.action_dist.kl(batch.behaviour_logits.detach(), logits).mean()
-        return self.learner_kl_coef * kl, {"train/learner_actor_kl": kl.item()}
-
     def _publish_target(self) -> None:
         """Only the learner's target: the acting copy follows the distilled actor, not the learner."""
         self.target_policy.load_state_dict(self._snapshot(self.learner))
@@ -388,7 +359,7 @@ class ALD(VMPO):
                 self.policy.value_net.set_statistics(learner.mu, learner.nu, learner.count)
                 return self._snapshot(self.policy)
 
-        self._publish_acting(snapshot)
+        self.channel.publish(snapshot)
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
@@ -401,6 +372,18 @@ class ALD(VMPO):
         self.logger.record("train/dprl_ratio", self._dprl() if self._pacer.learned else 0.0)
         self.logger.record("train/skipped_distill_steps", self._distiller.skipped)
         super().dump_logs(iteration)
+
+
+def actor_kl_term(learner: RecurrentSequencePolicy, coef: float) -> LossTerm:
+    """The learner's loss term KL(pi_A || pi_L), with gradient into the learner only; at weight 0 (the CPU
+    preset) only logged, so the backward pass does not go through it."""
+
+    def term(batch: TrajectoryBatch, logits: th.Tensor) -> tuple[th.Tensor, dict[str, float]]:
+        logits = logits if coef > 0 else logits.detach()
+        kl = learner.action_dist.kl(batch.behaviour_logits.detach(), logits).mean()
+        return coef * kl, {"train/learner_actor_kl": kl.item()}
+
+    return term
 
 
 def _learner_class(

@@ -23,12 +23,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
 from sb3_ald.actor_pool import ActorPool, ProcessActorPool
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.channel import Published
 from sb3_ald.ray_pool import RayActorPool
 from sb3_ald.stats import ActorRates, MetricMeans
 
 _POLL_S = 0.05
 
-Published = tuple[int, dict[str, th.Tensor]]  # (version, whole state dict)
 
 
 class PoolActing:

@@ -20,7 +20,7 @@ import os
 import random
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
@@ -35,29 +35,22 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
-from torch import nn
 
 from sb3_ald.actor import ActorSpec, Trajectory
 from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.channel import ParameterChannel
 from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
-from sb3_ald.distributions import DiagGaussian, env_actions, make_distribution
+from sb3_ald.distributions import env_actions, make_distribution
 from sb3_ald.learner import LearnerLoop
-from sb3_ald.losses import (
-    MAX_SKIPPED_IN_A_ROW,
-    NonFiniteError,
-    all_finite,
-    inverse_softplus,
-    vmpo_loss,
-    vtrace,
-)
+from sb3_ald.learning.objective import VMPOObjective
+from sb3_ald.learning.runner import Runner
 from sb3_ald.non_finite import NonFiniteWarning
 from sb3_ald.observations import (
     assign_obs,
     check_observation_space,
     index_obs,
-    map_obs,
     obs_as_tensor,
     obs_zeros,
 )
@@ -67,8 +60,6 @@ from sb3_ald.policies import (
     GTrXLPolicy,
     LstmPolicy,
     RecurrentSequencePolicy,
-    SequenceOutput,
-    cat_states,
     index_state,
 )
 from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
@@ -76,23 +67,10 @@ from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wr
 from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.registry import register_envs
-from sb3_ald.stats import MetricMeans, Throughput
+from sb3_ald.stats import Throughput
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 _ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
-
-
-class VMPODuals(nn.Module):
-    """V-MPO's Lagrange multipliers, softplus-parameterised: temperature eta and KL multiplier alpha.
-
-    alpha is one scalar, or one per part of a decoupled trust region (a Gaussian's mean and covariance).
-    """
-
-    def __init__(self, initial_eta: float, initial_alpha: float, n_alpha: int = 1) -> None:
-        super().__init__()
-        self.eta = nn.Parameter(th.tensor(inverse_softplus(initial_eta)))
-        alpha = th.tensor(inverse_softplus(initial_alpha))
-        self.alpha = nn.Parameter(alpha if n_alpha == 1 else alpha.repeat(n_alpha))
 
 
 _LOG_EVERY_ENV_STEPS = 10_000
@@ -395,9 +373,6 @@ class VMPO(OnPolicyAlgorithm):
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         ).to(self.device)
-        parts = len(self.policy.action_dist.trust_region_names)
-        self.duals = VMPODuals(self.initial_eta, self.initial_alpha, parts).to(self.device)
-        self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self._dual_lr(self.lr_schedule(1)))
         check_runtime(self.actor_runtime, self.policy)
         if self.actor_latency_budget_us is not None:
             self.actor_latency = check_actor_latency(
@@ -406,25 +381,55 @@ class VMPO(OnPolicyAlgorithm):
         self._setup_learner_loop()
 
     def _setup_learner_loop(self) -> None:
-        """The parts that are rebuilt rather than saved: model copies, learner, counters."""
+        """The parts that are rebuilt rather than saved: model copies, runner, objective, learner loop."""
         # The acting copy belongs to the acting thread, the target copy to the learner thread; both
         # are V-MPO's target network, refreshed together from the online model.
         self.acting_policy = self._frozen_copy(self.policy)
         self.target_policy = self._frozen_copy(self.learner_model)
-        self._learner_loop = LearnerLoop(
-            self._prepare, self._learner_update, self.batch_size, self.queue_size, self._after_learner_update
+        # A learner that never acts carries its whole memory; an acting one only its critic's (Asymm. AC).
+        whole_state = self.learner_model is not self.policy
+        critic_memory = self.target_policy.split_state(self.target_policy.initial_state(1))[1] is not None
+        self.runner = Runner(
+            self.target_policy, whole_state, enabled=whole_state or self.use_vtrace or critic_memory
         )
-        self._train_stats = MetricMeans()
-        self._acting_time = Throughput()
         self._params_lock = threading.RLock()  # held while parameters change, and while saving them
-        self._publish_lock = threading.Lock()  # versions are unique and increasing, whoever publishes
-        self._published: tuple[int, dict[str, th.Tensor]] | None = None  # (version, state dict)
-        self._skipped_updates = 0  # learner updates skipped for a non-finite value
-        self._non_finite = NonFiniteWarning()  # and a warning at the first non-finite reward or obs
-        self._skipped_in_a_row = 0
+        self.objective = VMPOObjective(
+            self.learner_model,
+            lambda batch: self.runner.start_state(self.learner_model, batch),
+            learning_rate=self.lr_schedule(1),
+            gamma=self.gamma,
+            n_epochs=self.n_epochs,
+            use_vtrace=self.use_vtrace,
+            vtrace_lambda=self.vtrace_lambda,
+            estep_importance_weights=self.estep_importance_weights,
+            dual_learning_rate=self.dual_learning_rate,
+            initial_eta=self.initial_eta,
+            initial_alpha=self.initial_alpha,
+            eps_eta=self.eps_eta,
+            eps_alpha=self.eps_alpha,
+            eps_alpha_mean=self.eps_alpha_mean,
+            eps_alpha_cov=self.eps_alpha_cov,
+            top_fraction=self.top_fraction,
+            vf_coef=self.vf_coef,
+            ent_coef=self.ent_coef,
+            max_grad_norm=self.max_grad_norm,
+            on_step=self._count_update,
+            after_step=self._refresh_target_every_interval,
+            lock=self._params_lock,
+        )
+        self.duals, self.dual_optimizer = self.objective.duals, self.objective.dual_optimizer  # saved by name
+        self._learner_loop = LearnerLoop(
+            self.runner.prepare,
+            self._learner_update,
+            self.batch_size,
+            self.queue_size,
+            self._after_learner_update,
+        )
+        self._acting_time = Throughput()
+        self.channel = ParameterChannel()  # the acting copy's next parameters
+        self._non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or obs
         self._acting_version = 0
         self._acting_state: Any = None
-        self._runner_states: list[Any] = []
         self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
 
     @staticmethod
@@ -440,14 +445,13 @@ class VMPO(OnPolicyAlgorithm):
             "dual_optimizer",
             "acting_policy",
             "target_policy",
+            "runner",
+            "objective",
             "_learner_loop",
-            "_train_stats",
             "_acting_time",
             "_params_lock",
-            "_publish_lock",
-            "_published",
+            "channel",
             "_acting_state",
-            "_runner_states",
             "_pool_acting",
             "_non_finite",
         ]
@@ -508,11 +512,11 @@ class VMPO(OnPolicyAlgorithm):
     def _resume_state(self) -> dict[str, Any]:
         return {
             "learner": self._learner_loop.state_dict(),
-            "runner_states": self._runner_states,
+            "runner_states": self.runner.state_dict(),
             "acting_state": self._acting_state,
             "acting_policy": self.acting_policy.state_dict(),
             "acting_version": self._acting_version,
-            "published": self._published,
+            "published": self.channel.latest,
             "target_policy": self.target_policy.state_dict(),
             "rng": {
                 "torch": th.get_rng_state(),
@@ -523,9 +527,10 @@ class VMPO(OnPolicyAlgorithm):
 
     def _load_resume_state(self, state: dict[str, Any]) -> None:
         self._learner_loop.load_state_dict(state["learner"])
-        self._runner_states, self._acting_state = state["runner_states"], state["acting_state"]
+        self.runner.load_state_dict(state["runner_states"])
+        self._acting_state = state["acting_state"]
         self.acting_policy.load_state_dict(state["acting_policy"])
-        self._acting_version, self._published = state["acting_version"], state["published"]
+        self._acting_version, self.channel.latest = state["acting_version"], state["published"]
         self.target_policy.load_state_dict(state["target_policy"])
         th.set_rng_state(state["rng"]["torch"])
         np.random.set_state(state["rng"]["numpy"])  # noqa: NPY002
@@ -599,10 +604,9 @@ class VMPO(OnPolicyAlgorithm):
             self.n_envs = 1
         result = super()._setup_learn(total_timesteps, callback, *args)
         n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
-        if self._acting_state is None or len(self._runner_states) != n_envs:
+        if self._acting_state is None or self.runner.n_envs != n_envs:
             self._acting_state = self.acting_policy.initial_acting_state(n_envs)
-            runner_state = self._initial_runner_state(n_envs)
-            self._runner_states = [index_state(runner_state, slice(i, i + 1)) for i in range(n_envs)]
+            self.runner.reset(n_envs)
         return result
 
     def _start_workers(self) -> None:
@@ -641,11 +645,8 @@ class VMPO(OnPolicyAlgorithm):
 
     # ------------------------------------------------------------------ acting
     def _refresh_acting_policy(self) -> None:
-        """Swap in the newest published target network, between rollouts (never a half-written copy)."""
-        published = self._published
-        if published is not None and published[0] != self._acting_version:
-            self.acting_policy.load_state_dict(published[1])
-            self._acting_version = published[0]
+        """Swap in the newest published parameters, between rollouts (never a half-written copy)."""
+        self._acting_version = self.channel.refresh(self.acting_policy, self._acting_version)
 
     def collect_rollouts(  # type: ignore[override]
         self, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
@@ -760,7 +761,7 @@ class VMPO(OnPolicyAlgorithm):
         """The pool's next batch, its env steps counted by the callbacks; None if one stopped training."""
         callback.on_rollout_start()
         batch = acting.collect(
-            lambda: self._published,
+            lambda: self.channel.latest,
             lambda trajectory: self._on_trajectory(trajectory, callback),
             self._check_workers,
         )
@@ -811,224 +812,26 @@ class VMPO(OnPolicyAlgorithm):
         """The model V-MPO trains (VMPO: the policy itself; ALD: the learner)."""
         return self.policy
 
-    def _initial_runner_state(self, n_envs: int) -> Any:
-        """What the learner runner carries per env: here the learner-only part (Asymm. AC's critic)."""
-        return self.target_policy.split_state(self.target_policy.initial_state(n_envs))[1]
+    @property
+    def acting_version(self) -> int:
+        """The version of the published parameters the acting copy holds (0: those it was built with)."""
+        return self._acting_version
 
-    def _runner_start_state(self, rollout: TrajectoryBatch) -> Any:
-        """The target model's state at the start of a rollout, from the actor's and the carried state."""
-        return self.target_policy.join_state(rollout.initial_state, rollout.learner_state)
-
-    def _runner_carried_state(self, final_state: Any) -> Any:
-        return self.target_policy.split_state(final_state)[1]
-
-    def _needs_runner_pass(self) -> bool:
-        """V-trace needs the target network's policy; Asymm. AC's critic carries its own memory."""
-        return self.use_vtrace or self._runner_states[0] is not None
-
-    def _prepare(self, rollout: TrajectoryBatch) -> TrajectoryBatch:
-        """The learner runner: the target network over each rollout, carrying its state per env across
-        rollouts in production order."""
-        if not self._needs_runner_pass():
-            return rollout
-        ids = rollout.env_ids.tolist()
-        rollout.learner_state = cat_states([self._runner_states[i] for i in ids])
-        with th.no_grad():
-            out = self._runner_pass(rollout, self._runner_start_state(rollout))
-        self._runner_outputs(rollout, out)
-        final = self._runner_carried_state(out.state)
-        for column, env_id in enumerate(ids):
-            self._runner_states[env_id] = index_state(final, slice(column, column + 1))
-        return rollout
-
-    def _runner_pass(self, rollout: TrajectoryBatch, state: Any) -> SequenceOutput:
-        """The target network over the rollout; where a time limit cut an episode, its value of the
-        final observation (from its memory of that episode) replaces the acting copy's bootstrap.
-
-        Those values come from one more call over the cut episodes' columns, each with its final
-        observation in place of the step after the cut: causal models give it the memory of the
-        episode up to the cut, and the call costs less than splitting the sequence at every cut.
-        """
-        target, steps = self.target_policy, rollout.n_steps
-        out = target.forward_sequence(
-            index_obs(rollout.observations, slice(steps)), rollout.episode_starts[:steps], state
-        )
-        cut = th.nonzero(rollout.truncations)
-        if len(cut):
-            t, b, k = cut[:, 0], cut[:, 1], th.arange(len(cut))
-            length = int(t.max()) + 2
-            observations = map_obs(lambda x: x[:length, b].clone(), rollout.observations)
-            episode_starts = rollout.episode_starts[:length, b].clone()
-            assign_obs(observations, (t + 1, k), index_obs(rollout.final_observations, (t, b)))
-            episode_starts[t + 1, k] = 0.0
-            values = target.forward_sequence(observations, episode_starts, index_state(state, b)).values
-            rollout.truncation_values[t, b] = target.value_net.unnormalise(values[t + 1, k])
-        return out
-
-    def _runner_outputs(self, rollout: TrajectoryBatch, out: SequenceOutput) -> None:
-        """Keep the target network's logits: V-trace's pi_target and V-MPO's trust region (ALD keeps its
-        values too)."""
-        rollout.target_logits = out.logits
-
-    def _learner_start_state(self, batch: TrajectoryBatch) -> Any:
-        return self.learner_model.join_state(batch.initial_state, batch.learner_state)
-
-    def _regulariser(
-        self, batch: TrajectoryBatch, logits: th.Tensor
-    ) -> tuple[th.Tensor, dict[str, float]] | None:
-        """An extra learner loss on the online logits (ALD: KL to the actor); VMPO has none."""
-        return None
-
-    def _trust_region_eps(self) -> float | tuple[float, ...]:
-        """One KL bound per part of the trust region: the Gaussian's mean and covariance, or the whole KL."""
-        if self.learner_model.action_dist.trust_region_names == ("mean", "cov"):
-            return self.eps_alpha_mean, self.eps_alpha_cov
-        return self.eps_alpha
-
-    def _learner_loss(self, batch: TrajectoryBatch) -> tuple[th.Tensor, th.Tensor, dict[str, float]]:
-        """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages.
-
-        Returns the loss, the value targets (for PopArt's statistics) and what to log.
-        """
-        policy, steps = self.learner_model, batch.n_steps
-        popart = policy.value_net
-        out = policy.forward_sequence(
-            batch.observations, batch.episode_starts, self._learner_start_state(batch)
-        )
-        target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
-        dist = policy.action_dist
-        behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
-        target_log_probs = dist.log_prob(target_logits, batch.actions)
-        values = popart.unnormalise(out.values.detach())
-        returns = vtrace(
-            behaviour_log_probs,
-            target_log_probs if self.use_vtrace else behaviour_log_probs,
-            batch.rewards,
-            values[:steps],
-            values[steps],
-            batch.terminations,
-            batch.truncations,
-            self.gamma,
-            truncation_values=batch.truncation_values,
-            lambda_=self.vtrace_lambda,
-        )
-        vmpo = vmpo_loss(
-            dist,
-            out.logits[:steps],
-            target_logits,
-            batch.actions,
-            returns.advantages / popart.std,
-            self.duals.eta,
-            self.duals.alpha,
-            eps_eta=self.eps_eta,
-            eps_alpha=self._trust_region_eps(),
-            top_fraction=self.top_fraction,
-            log_weights=self._estep_log_weights(target_log_probs, behaviour_log_probs),
-        )
-        value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
-        stats = {
-            "train/policy_loss": vmpo.policy_loss.item(),
-            "train/eta_loss": vmpo.eta_loss.item(),
-            "train/alpha_loss": vmpo.alpha_loss.item(),
-            "train/eta": vmpo.eta.item(),
-            "train/value_loss": value_loss.item(),
-            "train/advantage_std": returns.advantages.std().item(),
-            # how many of the top half really pull: 1 / sum(psi^2) over the selected, as a fraction
-            "train/top_ess": 1.0 / (vmpo.weights**2).sum().item() / max(int(vmpo.selected.sum()), 1),
-        }
-        if isinstance(dist, DiagGaussian):  # as SB3's PPO logs it: whether the Gaussian narrows
-            stats["train/std"] = out.logits[..., dist.d :].detach().exp().mean().item()
-        names = dist.trust_region_names
-        suffixes = [""] if len(names) == 1 else [f"_{name}" for name in names]
-        for suffix, kl, alpha in zip(suffixes, vmpo.kl.reshape(-1), vmpo.alpha.reshape(-1), strict=True):
-            stats[f"train/kl{suffix}"], stats[f"train/alpha{suffix}"] = kl.item(), alpha.item()
-        loss = vmpo.total + self.vf_coef * value_loss
-        if self.ent_coef > 0:
-            entropy = dist.entropy(out.logits[:steps]).mean()
-            loss = loss - self.ent_coef * entropy
-            stats["train/entropy"] = entropy.item()
-        regulariser = self._regulariser(batch, out.logits[:steps])
-        if regulariser is not None:
-            loss = loss + regulariser[0]
-            stats.update(regulariser[1])
-        return loss, returns.vs, stats
-
-    def _estep_log_weights(
-        self, target_log_probs: th.Tensor, behaviour_log_probs: th.Tensor
-    ) -> th.Tensor | None:
-        """log min(1, pi_target / pi_behaviour) per sample when the E-step is importance-weighted."""
-        if not self.estep_importance_weights:
-            return None
-        return th.clamp(target_log_probs - behaviour_log_probs, max=0.0)
+    @property
+    def n_updates(self) -> int:
+        """Learner updates (gradient steps) applied so far, over every ``learn()`` (saved with the model)."""
+        return self._n_updates
 
     def _learner_update(self, batch: TrajectoryBatch) -> None:
-        """``n_epochs`` gradient steps on the batch; PopArt's statistics take its targets once."""
-        for epoch in range(self.n_epochs):
-            self._learner_step(batch, update_statistics=epoch == 0)
+        """The objective's update on one batch, at the learning rate of the current progress."""
+        self.objective.update(batch, self.lr_schedule(self._current_progress_remaining))
 
-    def _dual_lr(self, model_lr: float) -> float:
-        """The duals' learning rate: their own, else the model's."""
-        return model_lr if self.dual_learning_rate is None else self.dual_learning_rate
+    def _count_update(self) -> None:
+        self._n_updates += 1
 
-    def _learner_step(self, batch: TrajectoryBatch, update_statistics: bool = True) -> None:
-        """One Adam step of the model and the duals, PopArt's statistics, and the target refresh."""
-        model = self.learner_model
-        lr = self.lr_schedule(self._current_progress_remaining)
-        for optimizer, rate in ((model.optimizer, lr), (self.dual_optimizer, self._dual_lr(lr))):
-            for group in optimizer.param_groups:
-                group["lr"] = rate
-        loss, value_targets, stats = self._learner_loss(batch)
-        model.optimizer.zero_grad(set_to_none=True)
-        self.dual_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.max_grad_norm is not None:
-            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
-        if not self._finite_update(loss, value_targets, batch, stats):
-            return
-        with self._params_lock:
-            model.optimizer.step()
-            self.dual_optimizer.step()
-            if update_statistics:
-                model.value_net.update(value_targets)
-            self._n_updates += 1
-        stats.update(
-            {
-                "train/loss": loss.item(),
-                "train/learning_rate": lr,
-                "train/popart_mean": model.value_net.mean.item(),
-                "train/popart_std": model.value_net.std.item(),
-            }
-        )
-        self._train_stats.record(stats)
+    def _refresh_target_every_interval(self) -> None:
         if self._n_updates % self.target_update_interval == 0:
             self._publish_target()
-
-    def _finite_update(
-        self, loss: th.Tensor, value_targets: th.Tensor, batch: TrajectoryBatch, stats: dict[str, float]
-    ) -> bool:
-        """Whether the loss, the gradients and PopArt's next statistics are finite; else the update is
-        skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training stops with the
-        batch's statistics."""
-        params = [*self.learner_model.parameters(), *self.duals.parameters()]
-        if all_finite([loss, *(p.grad for p in params)]) and self.learner_model.value_net.update_stays_finite(
-            value_targets
-        ):
-            self._skipped_in_a_row = 0
-            return True
-        self._skipped_updates += 1
-        self._skipped_in_a_row += 1
-        if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
-            rewards = batch.rewards
-            losses = ", ".join(f"{key.split('/')[-1]} {value:.4g}" for key, value in stats.items())
-            raise NonFiniteError(
-                f"{self._skipped_in_a_row} learner updates in a row had a non-finite loss, gradient or "
-                f"PopArt statistic; the last batch: rewards in "
-                f"[{rewards.min().item()}, {rewards.max().item()}] "
-                f"(mean {rewards.mean().item()}, {int((~th.isfinite(rewards)).sum())} non-finite), value "
-                f"targets in [{value_targets.min().item()}, {value_targets.max().item()}], "
-                f"losses {losses}"
-            )
-        return False
 
     def _after_learner_update(self) -> None:
         """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""
@@ -1045,23 +848,11 @@ class VMPO(OnPolicyAlgorithm):
             self.target_policy.load_state_dict(params)
             return params
 
-        self._publish_acting(snapshot)
-
-    def _publish_acting(self, take_snapshot: Callable[[], dict[str, th.Tensor]]) -> int:
-        """Make a whole state dict the acting copy's next parameters, swapped in between rollouts.
-
-        The snapshot is taken under the publishing lock, so versions are unique and a newer version
-        always holds newer parameters, whichever threads publish. Returns the version.
-        """
-        with self._publish_lock:
-            snapshot = take_snapshot()
-            version = 1 if self._published is None else self._published[0] + 1
-            self._published = (version, snapshot)
-        return version
+        self.channel.publish(snapshot)
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
-        for key, value in self._train_stats.pop().items():
+        for key, value in self.objective.stats.pop().items():
             self.logger.record(key, value)
         actor_sps, _, _ = self._acting_time.pop()
         _, learner_sps, _ = self._learner_loop.work.pop()
@@ -1078,7 +869,7 @@ class VMPO(OnPolicyAlgorithm):
         self.logger.record("time/learner_sps", learner_sps)
         self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/skipped_updates", self._skipped_updates)
+        self.logger.record("train/skipped_updates", self.objective.skipped)
         super().dump_logs(iteration)
 
 

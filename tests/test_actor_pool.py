@@ -346,7 +346,7 @@ def test_processes_learn_with_sb3_semantics(tmp_path):
     assert model.num_timesteps >= 1200 and model.num_timesteps == steps.n_calls
     assert set(steps.infos) == {1} and steps.actor_ids == {0, 1, 2}
     assert model.get_env().num_envs == 1 and model.n_actors == 3
-    assert model._n_updates > 0 and model._distiller.steps > 0
+    assert model.n_updates > 0 and model._distiller.steps > 0
     assert (tmp_path / "evaluations.npz").exists() and (tmp_path / "ald_600_steps.zip").exists()
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in (
@@ -382,7 +382,7 @@ def test_vmpo_baselines_run_on_actor_processes(policy, policy_kwargs):
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     sent = SentVersions()
     model.learn(800, callback=sent)
-    assert model._n_updates > 0 and max(sent.versions) > 0  # the actors got the learner's parameters
+    assert model.n_updates > 0 and max(sent.versions) > 0  # the actors got the learner's parameters
     assert any(not th.equal(v, model.policy.state_dict()[k]) for k, v in before.items())
     assert children() == []
 
@@ -526,7 +526,7 @@ def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog)
     kill = KillRayActor(after=300)
     with caplog.at_level(logging.WARNING, logger="sb3_ald"):
         model.learn(2000, callback=kill)
-    assert model.num_timesteps >= 2000 and model._n_updates > 0
+    assert model.num_timesteps >= 2000 and model.n_updates > 0
     assert "actor 0 died" in caplog.text
     for handle in kill.handles:  # the pool's actors at the time of the kill, and their replacement
         with pytest.raises(ray_cluster.exceptions.RayActorError):
@@ -537,7 +537,7 @@ def test_ray_actors_learn_survive_a_kill_and_end_with_learn(ray_cluster, caplog)
 def test_ray_actors_carry_dict_observations_and_gaussian_actions(ray_cluster):
     model = make_ald(env=gym.make(SPACES_ID, obs="dict", act="box"), actors="ray")
     model.learn(48)
-    assert model.num_timesteps >= 48 and model._n_updates > 0
+    assert model.num_timesteps >= 48 and model.n_updates > 0
     assert worker_threads() == []
 
 

@@ -17,7 +17,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_ald  # noqa: F401
-from sb3_ald.ald import ALD
+from sb3_ald.ald import ALD, actor_kl_term
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.distill import DistillError, HogwildAdam
 from sb3_ald.policies import GTrXLPolicy
@@ -50,7 +50,7 @@ def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
     model = make_ald(async_learner=async_learner)
     actor, learner = params(model.policy), params(model.learner)
     assert model.learn(512) is model
-    assert model._n_updates > 0 and model._distiller.steps > 0
+    assert model.n_updates > 0 and model._distiller.steps > 0
     assert not th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
     assert worker_threads() == []
     obs = model.env.reset()
@@ -61,7 +61,7 @@ def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
 def prepared_rollout(model: ALD) -> TrajectoryBatch:
     """One rollout through the learner runner, as the learner receives it."""
     _, callback = model._setup_learn(10_000, None, True, "ALD", False)
-    return model._prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+    return model.runner.prepare(model.collect_rollouts(model.env, callback, model.n_steps))
 
 
 def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_actor():
@@ -69,7 +69,7 @@ def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_act
     model.learn(64)
     batch = prepared_rollout(model)
     actor, learner = params(model.policy), params(model.learner)
-    model._learner_update(batch)
+    model.objective.update(batch, model.learning_rate)
     assert th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
     learner = params(model.learner)
     assert model._distiller.step()
@@ -81,7 +81,7 @@ def regulariser_on_random_logits(learner_kl_coef: float):
     model = make_ald(async_learner=False, learner_kl_coef=learner_kl_coef)
     batch = prepared_rollout(model)
     logits = th.randn(*batch.behaviour_logits.shape, requires_grad=True)
-    loss, stats = model._regulariser(batch, logits)
+    loss, stats = actor_kl_term(model.learner, model.learner_kl_coef)(batch, logits)
     p = batch.behaviour_logits.softmax(-1)
     expected = (p * (p.log() - logits.log_softmax(-1))).sum(-1).mean()
     return batch, logits, loss, stats, expected
@@ -105,7 +105,7 @@ def test_runner_carries_the_learner_memory_across_rollouts():
     """The runner's targets for two consecutive rollouts equal one pass over both (same target net)."""
     model = make_ald(async_learner=False, target_update_interval=1000)
     _, cb = model._setup_learn(10_000, None, True, "ALD", False)
-    rollouts = [model._prepare(model.collect_rollouts(model.env, cb, 8)) for _ in range(2)]
+    rollouts = [model.runner.prepare(model.collect_rollouts(model.env, cb, 8)) for _ in range(2)]
     obs = th.cat([r.observations[:8] for r in rollouts])
     starts = th.cat([r.episode_starts[:8] for r in rollouts])
     with th.no_grad():
@@ -119,8 +119,8 @@ def test_acting_copy_follows_the_distilled_actor_every_k_a_steps():
     model = make_ald(async_learner=False, actor_update_interval=3, target_dprl=1.0)
     model.learn(256)
     expected_versions = 1 + model._distiller.steps // 3  # one at setup, then every K_A steps
-    assert model._published[0] == expected_versions
-    published = model._published[1]
+    assert model.channel.latest[0] == expected_versions
+    published = model.channel.latest[1]
     assert all(k in published for k in model.policy.state_dict())
 
 

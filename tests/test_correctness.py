@@ -49,13 +49,13 @@ def first_rollout(model: VMPO):
 
 def test_ent_coef_takes_the_policy_entropy_off_the_loss():
     model = VMPO("LstmPolicy", vec_env(), n_steps=8, batch_size=4, seed=0, async_learner=False)
-    batch = model._prepare(first_rollout(model))
-    plain, _, stats = model._learner_loss(batch)
-    assert model.ent_coef == 0.0 and "train/entropy" not in stats  # the paper's V-MPO: no bonus
-    model.ent_coef = 0.1
-    bonus, _, stats = model._learner_loss(batch)
+    batch = model.runner.prepare(first_rollout(model))
+    plain, _, stats = model.objective.loss(batch)
+    assert model.objective.ent_coef == 0.0 and "train/entropy" not in stats  # the paper's V-MPO: no bonus
+    model.objective.ent_coef = 0.1
+    bonus, _, stats = model.objective.loss(batch)
     with th.no_grad():
-        state = model._learner_start_state(batch)
+        state = model.runner.start_state(model.policy, batch)
         out = model.policy.forward_sequence(batch.observations, batch.episode_starts, state)
         entropy = model.policy.action_dist.entropy(out.logits[: batch.n_steps]).mean()
     th.testing.assert_close(bonus, plain - 0.1 * entropy)
@@ -66,20 +66,20 @@ def test_ent_coef_takes_the_policy_entropy_off_the_loss():
 # ---------------------------------------------------------------------- 1. V-trace in VMPO
 def test_vmpo_vtrace_uses_the_target_network_for_rho():
     model = VMPO("LstmPolicy", vec_env(), n_steps=8, batch_size=4, seed=0, async_learner=False)
-    batch = model._prepare(first_rollout(model))
+    batch = model.runner.prepare(first_rollout(model))
     # the runner pass ran: the target network's logits, here equal to the acting copy's
     assert batch.target_logits is not None
     th.testing.assert_close(batch.target_logits, batch.behaviour_logits)
-    model.use_vtrace = False
-    plain = model._learner_loss(batch)[1]
-    model.use_vtrace = True
-    same = model._learner_loss(batch)[1]
+    model.objective.use_vtrace = False
+    plain = model.objective.loss(batch)[1]
+    model.objective.use_vtrace = True
+    same = model.objective.loss(batch)[1]
     th.testing.assert_close(same, plain)  # behaviour == target: rho = 1, nothing to correct
 
     batch.behaviour_logits = th.randn_like(batch.behaviour_logits)
-    corrected = model._learner_loss(batch)[1]
-    model.use_vtrace = False
-    assert not th.allclose(corrected, model._learner_loss(batch)[1])
+    corrected = model.objective.loss(batch)[1]
+    model.objective.use_vtrace = False
+    assert not th.allclose(corrected, model.objective.loss(batch)[1])
     # and what it computes is V-trace with rho = pi_target / pi_behaviour
     actions = batch.actions[..., None]
     with th.no_grad():
@@ -161,7 +161,7 @@ def test_saves_while_distill_workers_run_are_whole_distill_steps(workers):
 # ---------------------------------------------------------------------- 4. publish versions
 def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
     model = make_ald(async_learner=False)
-    first = model._published[0]
+    first = model.channel.latest[0]
     offers = []
     clock = iter(range(10**6))
     mine = threading.local()
@@ -172,7 +172,7 @@ def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
 
     def offer():
         for _ in range(50):
-            offers.append((model._publish_acting(snapshot), mine.tick))
+            offers.append((model.channel.publish(snapshot), mine.tick))
             model._publish_actor()  # the distill workers' path, racing the others
 
     threads = [threading.Thread(target=offer) for _ in range(8)]
@@ -182,7 +182,7 @@ def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
         thread.join()
     versions = sorted(v for v, _ in offers)
     assert len(set(versions)) == len(versions) == 400
-    assert model._published[0] == first + 800  # none lost: 400 offers and 400 actors
+    assert model.channel.latest[0] == first + 800  # none lost: 400 offers and 400 actors
     ticks = [tick for _, tick in sorted(offers)]
     assert ticks == sorted(ticks)  # a higher version always holds a later snapshot
 
@@ -213,7 +213,7 @@ def test_learn_trains_on_every_counted_rollout_and_the_runner_memory_has_no_hole
         for obs, starts in submitted:
             state = model.target_policy.forward_sequence(obs, starts, state).state
     carried = model.target_policy.initial_state(4)
-    for i, column in enumerate(model._runner_states):
+    for i, column in enumerate(model.runner.states):
         carried.states[:, :, i] = column.states[:, :, 0]
         carried.valid[:, i] = column.valid[:, 0]
     th.testing.assert_close(carried.states, state.states, atol=1e-5, rtol=1e-5)
@@ -223,7 +223,7 @@ def test_learn_trains_on_every_counted_rollout_and_the_runner_memory_has_no_hole
 # ---------------------------------------------------------------------- 6. PopArt and the replay
 def test_replay_keeps_unnormalised_targets_and_the_actor_follows_the_learner_scale():
     model = make_ald(async_learner=False)
-    batch = model._prepare(first_rollout(model))
+    batch = model.runner.prepare(first_rollout(model))
     with th.no_grad():
         expected = model.target_policy.predict_values(
             batch.observations[:-1], batch.episode_starts[:-1], model.target_policy.initial_state(4)
@@ -248,7 +248,7 @@ def test_time_limits_bootstrap_from_the_target_learner():
     rollout = first_rollout(model)
     assert rollout.truncations.any()
     acting = rollout.truncation_values.clone()
-    batch = model._prepare(rollout)
+    batch = model.runner.prepare(rollout)
     target = model.target_policy
     for t, b in th.nonzero(batch.truncations).tolist():
         with th.no_grad():
@@ -337,7 +337,7 @@ def test_a_nan_reward_skips_that_update_and_training_goes_on():
     env = vec_env(4, wrapper_class=RewardAt, wrapper_kwargs={"value": float("nan")})
     model = make_ald(env=env, async_learner=False)
     model.learn(512)
-    assert model._skipped_updates >= 1 and model._n_updates > 0
+    assert model.objective.skipped >= 1 and model.n_updates > 0
     for module in (model.policy, model.learner):
         assert th.isfinite(params(module)).all()
     assert th.isfinite(model.learner.value_net.mean) and th.isfinite(model.learner.value_net.std)

@@ -50,7 +50,7 @@ def vec_env(obs: str, act: str, n: int = 2) -> DummyVecEnv:
 def test_learn_predict_save_load_evaluate(algo, obs, act, tmp_path):
     model = make(algo, vec_env(obs, act))
     model.learn(48)
-    assert model.num_timesteps >= 48 and model._n_updates > 0
+    assert model.num_timesteps >= 48 and model.n_updates > 0
 
     raw = SpacesEnv(obs, act)  # unwrapped: channel-last images, as a user's own env gives them
     single, _ = raw.reset(seed=1)
@@ -81,7 +81,7 @@ def test_actor_processes_carry_every_space(obs, act):
     env = gym.make(SPACES_ID, obs=obs, act=act)
     model = make("ald", env, actors="processes")
     model.learn(48)
-    assert model.num_timesteps >= 48 and model._n_updates > 0
+    assert model.num_timesteps >= 48 and model.n_updates > 0
     model.close()
 
 
@@ -93,7 +93,7 @@ def test_dict_observations_travel_as_dicts_of_arrays():
     assert set(rollout.observations) == {"image", "cue", "vec"}
     assert rollout.observations["image"].shape == (7, 2, 3, 36, 36)  # transposed by SB3, steps T + 1
     assert rollout.observations["image"].dtype == th.uint8  # images stay uint8 in the buffers
-    model._prepare(rollout)
+    model.runner.prepare(rollout)
     sample = model.replay.sample(3)
     assert set(sample.observations) == {"image", "cue", "vec"} and sample.observations["vec"].shape == (
         6,
@@ -213,21 +213,21 @@ def test_popgym_multidiscrete_observations_when_installed():
     env = DummyVecEnv([lambda: Monitor(popgym.envs.count_recall.CountRecallEasy()) for _ in range(2)])
     model = make("vmpo", env)
     model.learn(48)
-    assert model._n_updates > 0
+    assert model.n_updates > 0
 
 
 def test_gaussian_policies_get_the_decoupled_trust_region():
     model = make("vmpo", vec_env("box", "box"), async_learner=False, eps_alpha_mean=0.02, eps_alpha_cov=1e-4)
     assert model.duals.alpha.shape == (2,)  # one multiplier for the mean, one for the covariance
-    assert model._trust_region_eps() == (0.02, 1e-4)
+    assert model.objective.trust_region_eps == (0.02, 1e-4)
     _, callback = model._setup_learn(1000, None, True, "run", False)
-    rollout = model._prepare(model.collect_rollouts(model.env, callback, model.n_steps))
-    stats = model._learner_loss(rollout)[2]
+    rollout = model.runner.prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+    stats = model.objective.loss(rollout)[2]
     assert {"train/kl_mean", "train/kl_cov", "train/alpha_mean", "train/alpha_cov"} <= set(stats)
     # the Gaussian's std, as SB3's PPO logs it (log_std_init 0: std 1 before any update)
     assert math.isclose(stats["train/std"], 1.0, rel_tol=1e-6)
     discrete = make("vmpo", vec_env("box", "discrete"))
-    assert discrete.duals.alpha.shape == () and discrete._trust_region_eps() == discrete.eps_alpha
+    assert discrete.duals.alpha.shape == () and discrete.objective.trust_region_eps == discrete.eps_alpha
 
 
 def test_a_cnn_actor_gets_a_cnn_learner_and_learns_on_channel_last_images():
@@ -267,4 +267,4 @@ def test_a_state_dependent_log_std_comes_from_the_head():
         "vmpo", vec_env("box", "box"), policy_kwargs={"lstm_hidden_size": 8, "state_dependent_std": True}
     )
     model.learn(24)
-    assert model._n_updates > 0
+    assert model.n_updates > 0

@@ -47,7 +47,7 @@ def test_learn_returns_self_and_updates_the_model(policy, async_learner):
     before = flat_params(model).clone()
     assert model.learn(256) is model
     assert model.num_timesteps >= 256
-    assert model._n_updates > 0
+    assert model.n_updates > 0
     assert not th.equal(before, flat_params(model))
     assert worker_threads() == []
     obs = model.env.reset()
@@ -59,10 +59,10 @@ def test_learn_returns_self_and_updates_the_model(policy, async_learner):
 def test_n_epochs_takes_that_many_steps_on_each_batch_and_popart_sees_it_once():
     one, three = make_model(async_learner=False), make_model(async_learner=False, n_epochs=3)
     _, callback = one._setup_learn(1000, None, True, "run", False)
-    rollout = one._prepare(one.collect_rollouts(one.env, callback, one.n_steps))
-    one._learner_update(rollout)
-    three._learner_update(rollout)
-    assert (one._n_updates, three._n_updates) == (1, 3)
+    rollout = one.runner.prepare(one.collect_rollouts(one.env, callback, one.n_steps))
+    one.objective.update(rollout, 1e-4)
+    three.objective.update(rollout, 1e-4)
+    assert (one.n_updates, three.n_updates) == (1, 3)
     assert one.policy.value_net.count == three.policy.value_net.count == 1
     th.testing.assert_close(one.policy.value_net.mu, three.policy.value_net.mu)
     assert not th.equal(flat_params(one), flat_params(three))  # two more steps on the same batch
@@ -74,15 +74,15 @@ def test_importance_weighted_e_step_reweights_only_where_the_target_differs_from
         make_model(async_learner=False, estep_importance_weights=True),
     )
     _, callback = plain._setup_learn(1000, None, True, "run", False)
-    rollout = plain._prepare(plain.collect_rollouts(plain.env, callback, plain.n_steps))
+    rollout = plain.runner.prepare(plain.collect_rollouts(plain.env, callback, plain.n_steps))
     # the acting copy is the target network (its runner pass agrees up to float rounding)
     th.testing.assert_close(rollout.target_logits, rollout.behaviour_logits)
     # on-policy the weights are all 1: the same E-step
-    assert weighted._learner_loss(rollout)[2] == pytest.approx(plain._learner_loss(rollout)[2], rel=1e-5)
+    assert weighted.objective.loss(rollout)[2] == pytest.approx(plain.objective.loss(rollout)[2], rel=1e-5)
     # a target that has moved away from the behaviour reweights the top half (and nothing else)
     noise = th.randn(rollout.target_logits.shape, generator=th.Generator().manual_seed(0))
     moved = dataclasses.replace(rollout, target_logits=rollout.target_logits + noise)
-    plain_stats, weighted_stats = plain._learner_loss(moved)[2], weighted._learner_loss(moved)[2]
+    plain_stats, weighted_stats = plain.objective.loss(moved)[2], weighted.objective.loss(moved)[2]
     assert weighted_stats["train/top_ess"] < plain_stats["train/top_ess"]
     assert weighted_stats["train/value_loss"] == plain_stats["train/value_loss"]
 
@@ -100,9 +100,9 @@ def test_acting_copy_is_the_target_network_refreshed_every_k_l_updates():
     model = make_model(async_learner=False, target_update_interval=3)
     model.learn(8 * 4 * 2)  # two rollouts of 4 trajectories: two updates, no refresh yet
     acting = th.cat([p.flatten() for p in model.acting_policy.parameters()])
-    assert model._n_updates == 2 and not th.equal(acting, flat_params(model))
+    assert model.n_updates == 2 and not th.equal(acting, flat_params(model))
     model.learn(8 * 4 * 2, reset_num_timesteps=False)  # updates 3 and 4; refreshed at 3, used from rollout 4
-    assert model._acting_version == 1
+    assert model.acting_version == 1
 
 
 def save_load_actions(model: VMPO, loaded: VMPO, n: int) -> None:
@@ -126,7 +126,7 @@ def test_save_load_round_trip(policy, tmp_path):
             save_load_actions(model, loaded, n)
         th.testing.assert_close(loaded.duals.eta, model.duals.eta)
         th.testing.assert_close(loaded.policy.value_net.mu, model.policy.value_net.mu)
-        assert loaded._n_updates == model._n_updates
+        assert loaded.n_updates == model.n_updates
     loaded = VMPO.load(tmp_path / "vmpo", env=vec_env(2))
     loaded.learn(128, reset_num_timesteps=False)  # a loaded model goes on training
     assert loaded.num_timesteps >= model.num_timesteps + 128

@@ -1,0 +1,261 @@
+"""The learner's objective: V-MPO with V-trace and PopArt, its loss over a batch and its update.
+
+:class:`VMPOObjective` owns what the loss needs beyond the model (V-MPO's duals and their optimizer) and
+what one update does: ``n_epochs`` Adam steps of the model and the duals, PopArt's statistics from the
+batch's targets, and the guard that skips a step with a non-finite value. What an algorithm adds is handed
+in, not overridden: extra loss terms on the online logits (ALD's KL to its actor), and what to do when a
+step has been applied (count it, refresh the target). A second objective plugs in beside it with the same
+``loss`` / ``update`` interface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
+from typing import Any, NamedTuple
+
+import torch as th
+from torch import nn
+
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.distributions import DiagGaussian
+from sb3_ald.losses import (
+    MAX_SKIPPED_IN_A_ROW,
+    NonFiniteError,
+    all_finite,
+    inverse_softplus,
+    vmpo_loss,
+    vtrace,
+)
+from sb3_ald.policies import RecurrentSequencePolicy
+from sb3_ald.stats import MetricMeans
+
+#: an extra loss term on the batch and the online model's logits [T, B, P]: (loss, what to log)
+LossTerm = Callable[[TrajectoryBatch, th.Tensor], tuple[th.Tensor, dict[str, float]]]
+
+
+class VMPODuals(nn.Module):
+    """V-MPO's Lagrange multipliers, softplus-parameterised: temperature eta and KL multiplier alpha.
+
+    alpha is one scalar, or one per part of a decoupled trust region (a Gaussian's mean and covariance).
+    """
+
+    def __init__(self, initial_eta: float, initial_alpha: float, n_alpha: int = 1) -> None:
+        super().__init__()
+        self.eta = nn.Parameter(th.tensor(inverse_softplus(initial_eta)))
+        alpha = th.tensor(inverse_softplus(initial_alpha))
+        self.alpha = nn.Parameter(alpha if n_alpha == 1 else alpha.repeat(n_alpha))
+
+
+class ObjectiveLoss(NamedTuple):
+    loss: th.Tensor
+    value_targets: th.Tensor  # V-trace's v_s [T, B], which PopArt's statistics take
+    stats: dict[str, float]
+
+
+class VMPOObjective:
+    """V-MPO (Song et al., 2019) on batches of trajectories, with V-trace returns and a PopArt value head.
+
+    :param model: the model trained (VMPO's policy, ALD's learner); its ``optimizer`` takes its steps.
+    :param start_state: the state the model starts a batch from.
+    :param terms: extra loss terms on the online logits.
+    :param on_step: called under ``lock`` right after a step is applied.
+    :param after_step: called after each applied step, outside the lock.
+    :param lock: held while the parameters change (saves and snapshots take it too).
+    :param learning_rate: the duals' optimizer's rate until the first step sets it.
+    The other parameters are VMPO's, documented there.
+    """
+
+    def __init__(
+        self,
+        model: RecurrentSequencePolicy,
+        start_state: Callable[[TrajectoryBatch], Any],
+        *,
+        learning_rate: float,
+        gamma: float,
+        n_epochs: int,
+        use_vtrace: bool,
+        vtrace_lambda: float,
+        estep_importance_weights: bool,
+        dual_learning_rate: float | None,
+        initial_eta: float,
+        initial_alpha: float,
+        eps_eta: float,
+        eps_alpha: float,
+        eps_alpha_mean: float,
+        eps_alpha_cov: float,
+        top_fraction: float,
+        vf_coef: float,
+        ent_coef: float,
+        max_grad_norm: float | None,
+        terms: Sequence[LossTerm] = (),
+        on_step: Callable[[], None] | None = None,
+        after_step: Callable[[], None] | None = None,
+        lock: AbstractContextManager[Any] | None = None,
+    ) -> None:
+        self.model, self.start_state = model, start_state
+        self.gamma, self.n_epochs = gamma, n_epochs
+        self.use_vtrace, self.vtrace_lambda = use_vtrace, vtrace_lambda
+        self.estep_importance_weights = estep_importance_weights
+        self.dual_learning_rate = dual_learning_rate
+        self.eps_eta, self.top_fraction = eps_eta, top_fraction
+        self.eps_alpha, self.eps_alpha_mean, self.eps_alpha_cov = eps_alpha, eps_alpha_mean, eps_alpha_cov
+        self.vf_coef, self.ent_coef, self.max_grad_norm = vf_coef, ent_coef, max_grad_norm
+        self.terms = list(terms)
+        self.on_step, self.after_step = on_step, after_step
+        self.lock: AbstractContextManager[Any] = lock if lock is not None else nullcontext()
+        parts = len(model.action_dist.trust_region_names)
+        self.duals = VMPODuals(initial_eta, initial_alpha, parts).to(model.device)
+        self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self.dual_lr(learning_rate))
+        self.stats = MetricMeans()  # the logged means of the steps since the last pop
+        self.skipped = 0  # steps skipped for a non-finite value
+        self._skipped_in_a_row = 0
+
+    @property
+    def trust_region_eps(self) -> float | tuple[float, ...]:
+        """One KL bound per part of the trust region: the Gaussian's mean and covariance, or the whole KL."""
+        if self.model.action_dist.trust_region_names == ("mean", "cov"):
+            return self.eps_alpha_mean, self.eps_alpha_cov
+        return self.eps_alpha
+
+    def dual_lr(self, model_lr: float) -> float:
+        """The duals' learning rate: their own, else the model's."""
+        return model_lr if self.dual_learning_rate is None else self.dual_learning_rate
+
+    def loss(self, batch: TrajectoryBatch) -> ObjectiveLoss:
+        """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages."""
+        model, steps = self.model, batch.n_steps
+        popart = model.value_net
+        out = model.forward_sequence(batch.observations, batch.episode_starts, self.start_state(batch))
+        target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
+        dist = model.action_dist
+        behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
+        target_log_probs = dist.log_prob(target_logits, batch.actions)
+        values = popart.unnormalise(out.values.detach())
+        returns = vtrace(
+            behaviour_log_probs,
+            target_log_probs if self.use_vtrace else behaviour_log_probs,
+            batch.rewards,
+            values[:steps],
+            values[steps],
+            batch.terminations,
+            batch.truncations,
+            self.gamma,
+            truncation_values=batch.truncation_values,
+            lambda_=self.vtrace_lambda,
+        )
+        vmpo = vmpo_loss(
+            dist,
+            out.logits[:steps],
+            target_logits,
+            batch.actions,
+            returns.advantages / popart.std,
+            self.duals.eta,
+            self.duals.alpha,
+            eps_eta=self.eps_eta,
+            eps_alpha=self.trust_region_eps,
+            top_fraction=self.top_fraction,
+            log_weights=self._estep_log_weights(target_log_probs, behaviour_log_probs),
+        )
+        value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
+        stats = {
+            "train/policy_loss": vmpo.policy_loss.item(),
+            "train/eta_loss": vmpo.eta_loss.item(),
+            "train/alpha_loss": vmpo.alpha_loss.item(),
+            "train/eta": vmpo.eta.item(),
+            "train/value_loss": value_loss.item(),
+            "train/advantage_std": returns.advantages.std().item(),
+            # how many of the top half really pull: 1 / sum(psi^2) over the selected, as a fraction
+            "train/top_ess": 1.0 / (vmpo.weights**2).sum().item() / max(int(vmpo.selected.sum()), 1),
+        }
+        if isinstance(dist, DiagGaussian):  # as SB3's PPO logs it: whether the Gaussian narrows
+            stats["train/std"] = out.logits[..., dist.d :].detach().exp().mean().item()
+        names = dist.trust_region_names
+        suffixes = [""] if len(names) == 1 else [f"_{name}" for name in names]
+        for suffix, kl, alpha in zip(suffixes, vmpo.kl.reshape(-1), vmpo.alpha.reshape(-1), strict=True):
+            stats[f"train/kl{suffix}"], stats[f"train/alpha{suffix}"] = kl.item(), alpha.item()
+        loss = vmpo.total + self.vf_coef * value_loss
+        if self.ent_coef > 0:
+            entropy = dist.entropy(out.logits[:steps]).mean()
+            loss = loss - self.ent_coef * entropy
+            stats["train/entropy"] = entropy.item()
+        for term in self.terms:
+            extra, extra_stats = term(batch, out.logits[:steps])
+            loss = loss + extra
+            stats.update(extra_stats)
+        return ObjectiveLoss(loss, returns.vs, stats)
+
+    def _estep_log_weights(
+        self, target_log_probs: th.Tensor, behaviour_log_probs: th.Tensor
+    ) -> th.Tensor | None:
+        """log min(1, pi_target / pi_behaviour) per sample when the E-step is importance-weighted."""
+        if not self.estep_importance_weights:
+            return None
+        return th.clamp(target_log_probs - behaviour_log_probs, max=0.0)
+
+    def update(self, batch: TrajectoryBatch, learning_rate: float) -> None:
+        """``n_epochs`` gradient steps on the batch; PopArt's statistics take its targets once."""
+        for epoch in range(self.n_epochs):
+            self.step(batch, learning_rate, update_statistics=epoch == 0)
+
+    def step(self, batch: TrajectoryBatch, learning_rate: float, update_statistics: bool = True) -> bool:
+        """One Adam step of the model and the duals, and PopArt's statistics; False if it was skipped."""
+        model = self.model
+        rates = ((model.optimizer, learning_rate), (self.dual_optimizer, self.dual_lr(learning_rate)))
+        for optimizer, rate in rates:
+            for group in optimizer.param_groups:
+                group["lr"] = rate
+        loss, value_targets, stats = self.loss(batch)
+        model.optimizer.zero_grad(set_to_none=True)
+        self.dual_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.max_grad_norm is not None:
+            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
+        if not self._finite(loss, value_targets, batch, stats):
+            return False
+        with self.lock:
+            model.optimizer.step()
+            self.dual_optimizer.step()
+            if update_statistics:
+                model.value_net.update(value_targets)
+            if self.on_step is not None:
+                self.on_step()
+        stats.update(
+            {
+                "train/loss": loss.item(),
+                "train/learning_rate": learning_rate,
+                "train/popart_mean": model.value_net.mean.item(),
+                "train/popart_std": model.value_net.std.item(),
+            }
+        )
+        self.stats.record(stats)
+        if self.after_step is not None:
+            self.after_step()
+        return True
+
+    def _finite(
+        self, loss: th.Tensor, value_targets: th.Tensor, batch: TrajectoryBatch, stats: dict[str, float]
+    ) -> bool:
+        """Whether the loss, the gradients and PopArt's next statistics are finite; else the step is
+        skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training stops with the
+        batch's statistics."""
+        params = [*self.model.parameters(), *self.duals.parameters()]
+        if all_finite([loss, *(p.grad for p in params)]) and self.model.value_net.update_stays_finite(
+            value_targets
+        ):
+            self._skipped_in_a_row = 0
+            return True
+        self.skipped += 1
+        self._skipped_in_a_row += 1
+        if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
+            rewards = batch.rewards
+            losses = ", ".join(f"{key.split('/')[-1]} {value:.4g}" for key, value in stats.items())
+            raise NonFiniteError(
+                f"{self._skipped_in_a_row} learner updates in a row had a non-finite loss, gradient or "
+                f"PopArt statistic; the last batch: rewards in "
+                f"[{rewards.min().item()}, {rewards.max().item()}] "
+                f"(mean {rewards.mean().item()}, {int((~th.isfinite(rewards)).sum())} non-finite), value "
+                f"targets in [{value_targets.min().item()}, {value_targets.max().item()}], "
+                f"losses {losses}"
+            )
+        return False
