@@ -45,7 +45,7 @@ import rl_zoo3.import_envs  # noqa: F401  (registers the NoVel envs)
 
 from envs.bench import machine
 from sb3_ald import ALD, VMPO
-from sb3_ald.external import ppo_lstm_settings
+from sb3_ald.bench.external import ppo_lstm_settings
 
 RESULTS = Path(__file__).resolve().parent / "results" / "continuous"
 N_ENVS = 8

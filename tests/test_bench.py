@@ -1,14 +1,17 @@
 """The benchmark commands run and report what they claim to measure (tiny budgets here)."""
 
+import ast
 import json
 import re
+from pathlib import Path
 
 import gymnasium as gym
 import pytest
 
 import sb3_ald  # noqa: F401
 from envs.bench import main as env_bench_main
-from sb3_ald.bench import actor_sps, main
+from sb3_ald.bench.cli import main
+from sb3_ald.bench.throughput import actor_sps
 from sb3_ald.policies import LstmPolicy
 
 
@@ -102,7 +105,7 @@ def test_soak_kills_checkpoints_resumes_and_reports(tmp_path):
 
 
 def test_startup_bench_measures_seconds_memory_and_processes(tmp_path, monkeypatch):
-    from sb3_ald import startup
+    from sb3_ald.bench import startup
 
     monkeypatch.setattr(startup, "OPTIONS", {"in-process": "ENV, n_envs=2, vec_env_cls=DummyVecEnv"})
     out = tmp_path / "startup.json"
@@ -210,3 +213,61 @@ def test_a_bench_subcommand_refuses_another_ones_option(capsys):
     with pytest.raises(SystemExit) as exited:
         main(["envs", "--env", "IMaze-9-v0"])
     assert exited.value.code == 2 and "unrecognized arguments: --env" in capsys.readouterr().err
+
+
+ROOT = Path(__file__).resolve().parents[1]
+HARNESS = "sb3_ald.bench"
+
+
+def harness_imports(source: str, module: str) -> list[str]:
+    """What the module `module` (its dotted name) imports of the harness, anywhere in it (a function's lazy
+    import too): ``import``, ``from`` (relative ones resolved) and ``importlib.import_module("...")``."""
+    package = module.split(".")[:-1]  # a package's __init__ and a plain module alike
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join([*package[: len(package) - node.level + 1], *filter(None, [base])])
+            names = [base, *(f"{base}.{alias.name}" for alias in node.names)]
+        elif isinstance(node, ast.Call):
+            names = [a.value for a in node.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+        else:
+            continue
+        found += [name for name in names if name == HARNESS or name.startswith(f"{HARNESS}.")]
+    return found
+
+
+@pytest.mark.parametrize(
+    ("source", "module", "imports_it"),
+    [
+        ("import sb3_ald.bench.cli", "sb3_ald.zoo", True),
+        ("from sb3_ald.bench import cli", "sb3_ald.zoo", True),
+        ("from sb3_ald import ALD, bench", "sb3_ald.zoo", True),
+        ("def f():\n    from .bench.external import ENVS", "sb3_ald.zoo", True),
+        ("from . import bench", "sb3_ald.__init__", True),
+        ("from .. import bench", "sb3_ald.learning.runner", True),
+        ("importlib.import_module('sb3_ald.bench.soak')", "sb3_ald.zoo", True),
+        ("from sb3_ald import ALD", "sb3_ald.zoo", False),
+        ("from envs.bench import machine", "sb3_ald.paper_envs", False),
+        ("from . import paper_envs", "sb3_ald.__init__", False),
+        ("from .. import objective", "sb3_ald.learning.runner", False),
+    ],
+)
+def test_the_harness_import_check_sees_every_way_of_importing(source, module, imports_it):
+    assert bool(harness_imports(source, module)) == imports_it
+
+
+def test_no_product_module_imports_the_benchmark_harness():
+    """sb3_ald/bench/ is the harness: the product (everything else in sb3_ald) works without it."""
+    harness = ROOT / "sb3_ald" / "bench"
+    product = [p for p in sorted((ROOT / "sb3_ald").rglob("*.py")) if not p.is_relative_to(harness)]
+    assert ROOT / "sb3_ald" / "zoo.py" in product and ROOT / "sb3_ald" / "__init__.py" in product
+    offenders = {}
+    for path in product:
+        module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        if found := harness_imports(path.read_text(), module):
+            offenders[str(path.relative_to(ROOT))] = found
+    assert offenders == {}

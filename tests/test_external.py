@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from sb3_ald import external
-from sb3_ald.bench import main
+from sb3_ald.bench import external
+from sb3_ald.bench.cli import main
 from sb3_ald.paper_envs import machine
 
 pytest.importorskip("rl_zoo3")
@@ -49,7 +49,7 @@ def test_external_names_the_extra_an_env_needs(monkeypatch):
 
 @pytest.mark.parametrize("method", ["ppo_lstm", "vmpo-lstm"])
 def test_an_interrupted_run_goes_on_from_its_checkpoint(method, tmp_path, monkeypatch, capsys):
-    from sb3_ald import external
+    from sb3_ald.bench import external
 
     save, written = external._Checkpoint._on_rollout_end, []
 
@@ -81,7 +81,7 @@ def test_an_interrupted_run_goes_on_from_its_checkpoint(method, tmp_path, monkey
 
 def test_every_committed_run_has_todays_settings_so_the_report_shows_it():
     """A preset entry that changes without its runs being redone would drop them from `--report`'s table."""
-    runs = Path(external.__file__).resolve().parents[1] / "experiments" / "results" / "external" / "runs"
+    runs = Path(external.__file__).resolve().parents[2] / "experiments" / "results" / "external" / "runs"
     records = [
         json.loads(p.read_text()) for p in runs.glob("*.json") if re.search(r"_seed\d+\.json$", p.name)
     ]

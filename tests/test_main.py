@@ -67,7 +67,7 @@ def test_the_verdicts_reference_is_the_committed_figure():
 #: each command line -> the module whose main() it runs
 CLIS = {
     "sb3_ald": "sb3_ald.__main__",
-    "sb3_ald.bench": "sb3_ald.bench",
+    "sb3_ald.bench": "sb3_ald.bench.cli",
     "sb3_ald.export": "sb3_ald.export",
     "envs": "envs.__main__",
     "envs.bench": "envs.bench",

@@ -150,7 +150,7 @@ def test_the_docs_show_the_external_benchmark_table_of_the_committed_runs():
     """external.md is `bench external --report`'s table of every committed run; the results pages show it."""
     import json
 
-    from sb3_ald.external import table
+    from sb3_ald.bench.external import table
 
     results = ROOT / "experiments" / "results" / "external"
     committed = (results / "external.md").read_text()

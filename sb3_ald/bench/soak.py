@@ -112,13 +112,14 @@ def soak(
             restarts, lost_steps = restarts + faults.restarts, lost_steps + faults.lost_steps
             if half == 0:  # resume from a checkpoint, as after a crash
                 halfway = checkpoint(model, directory / "halfway")
-                steps, skipped = model.num_timesteps, model.objective.skipped + model._distiller.skipped
+                steps = model.num_timesteps
+                skipped = model.objective.skipped + model.distillation.distiller.skipped
                 model.close()
                 model = ALD.load(halfway, env=gym.make(env_id), force_reset=False)
                 model.load_replay_buffer(halfway.with_suffix(".replay.pt"))
                 assert model.num_timesteps == steps
                 faults.deadline = time.monotonic() + seconds / 2
-        skipped += model.objective.skipped + model._distiller.skipped
+        skipped += model.objective.skipped + model.distillation.distiller.skipped
         success = float(np.mean(model.ep_success_buffer)) if model.ep_success_buffer else None
         env_steps = model.num_timesteps
         model.close()

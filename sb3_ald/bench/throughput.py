@@ -1,40 +1,30 @@
-"""`python -m sb3_ald.bench {actor,learner,distill,envs,pool,all}`: the system's performance figures.
-
-(``startup``, ``soak`` and ``external`` are their own runs, not in ``all``.)
+"""The performance figures of ``python -m sb3_ald.bench {actor,learner,distill,envs,pool,all}``.
 
 - ``actor``: env steps per second of one actor at batch size 1 (one env, one torch thread,
   ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy, per
   runtime of the exported LSTM actor (:mod:`sb3_ald.runtime`) and for sb3-contrib's RecurrentPPO;
-  and the latency view: p50 / p99 microseconds of one acting step per runtime, without the env;
+  and the latency view: p50 / p99 microseconds of one acting step per runtime, without the env
+  (:func:`bench_actors`, :func:`runtime_latencies`);
 - ``learner``: agent steps per second of the learner runner (inference) and of a learner update
-  (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size;
-- ``distill``: agent steps distilled per second by N_D threads on the shared actor;
-- ``envs``: raw env steps per second;
-- ``pool``: env steps per second that the main process takes from ``--actors`` LSTM actors at
-  batch 1 on an actor pool, with no learner, on local processes and on a local Ray cluster (when Ray
-  is installed): the engines' overhead, side by side; and each pool's start-up time;
-- ``startup``: seconds to the first env step and PSS of the process tree when ALD builds its envs
-  from an env id, per way of building them, each in a fresh interpreter (:mod:`sb3_ald.startup`);
-- ``soak``: ALD on ``--actors`` actor processes for ``--minutes`` while a random actor is killed every
-  ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.soak`; not in ``all``);
-- ``external``: ALD, VMPO-LSTM and RecurrentPPO trained side by side on public memory benchmarks at one
-  env-step budget, ``--seeds`` each, evaluated deterministically (:mod:`sb3_ald.external`).
+  (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size (:func:`bench_learner`);
+- ``distill``: agent steps distilled per second by N_D threads on the shared actor (:func:`bench_distill`);
+- ``envs``: raw env steps per second of the paper's envs (:func:`bench_envs`);
+- ``pool``: env steps per second that the main process takes from actor processes at batch 1 on an actor
+  pool, with no learner, on local processes and on a local Ray cluster (when Ray is installed), and each
+  pool's start-up time (:func:`bench_pool`).
 
 Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
-(and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
+(and ratios) are reported, so figures taken side by side in one run on a noisy machine compare. The
+command line and the printed tables are :mod:`sb3_ald.bench.cli`'s.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from datetime import date
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +32,6 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_ald.external import ENVS, METHODS, bench_external
-from sb3_ald.paper_envs import machine
 from sb3_ald.policies import GTrXLPolicy, LstmPolicy
 
 Predictor = Callable[[np.ndarray, Any, np.ndarray], tuple[np.ndarray, Any]]
@@ -229,12 +217,12 @@ def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: i
             target_dprl=None,
         )
         model.learn(batch_size * 20 * 2)  # fills the replay with real trajectories and runner targets
-        distiller = model._distiller
+        distiller = model.distillation.distiller
         before, began = distiller.work.total_items, time.perf_counter()
-        model._pacer.open()  # learn() closed it; target_dprl=None: the workers run free
+        model.distillation.pacer.open()  # learn() closed it; target_dprl=None: the workers run free
         distiller.start()
         time.sleep(seconds)
-        model._pacer.close()
+        model.distillation.pacer.close()
         distiller.stop()
         rates[f"N_D = {n_workers}"] = (distiller.work.total_items - before) / (time.perf_counter() - began)
         model.close()
@@ -307,220 +295,3 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
         ratio = statistics.median(runs["processes"]) / statistics.median(runs["ray"])
         result["ratios"] = {"processes / ray": ratio}
     return result
-
-
-#: Every option a subcommand may take, with its default and help; a subcommand may set its own.
-OPTIONS: dict[str, dict[str, Any]] = {
-    "--env": {"default": "IMaze-9-v0", "help": "the env id (default: %(default)s)"},
-    "--seconds": {
-        "type": float,
-        "default": 2.0,
-        "help": "wall time per candidate per round (default: %(default)s)",
-    },
-    "--rounds": {
-        "type": int,
-        "default": 5,
-        "help": "rounds, in rotating order; medians (default: %(default)s)",
-    },
-    "--workers": {
-        "type": int,
-        "nargs": "+",
-        "metavar": "N_D",
-        "default": [1, 2, 4, 8],
-        "help": "N_D values (default: 1 2 4 8)",
-    },
-    "--env-steps": {"type": int, "default": 200_000, "help": "env steps per run (default: %(default)s)"},
-    "--actors": {"type": int, "default": 8, "help": "actor processes (default: %(default)s)"},
-    "--minutes": {"type": float, "default": 10.0, "help": "how long to soak (default: %(default)s)"},
-    "--kill-every": {
-        "type": float,
-        "default": 5.0,
-        "help": "seconds between actor kills (default: %(default)s)",
-    },
-    "--out": {"type": Path, "help": "write the figures as JSON here"},
-    "--envs": {
-        "nargs": "+",
-        "metavar": "ENV",
-        "default": list(ENVS),
-        "help": f"registered env ids (default: {' '.join(ENVS)})",
-    },
-    "--methods": {
-        "nargs": "+",
-        "choices": list(METHODS),
-        "default": list(METHODS),
-        "metavar": "METHOD",
-        "help": f"of {', '.join(METHODS)} (default: {' '.join(METHODS)})",
-    },
-    "--seeds": {"type": int, "default": 3, "help": "seeds per method and env (default: %(default)s)"},
-    "--steps": {"type": int, "help": "env steps per run (default: each env's budget in sb3_ald.external)"},
-    "--report": {"action": "store_true", "help": "tabulate the finished runs on disk, train nothing"},
-}
-
-
-@dataclass(frozen=True)
-class Subcommand:
-    """What a subcommand measures, the options it reads, and its own settings of some of them."""
-
-    summary: str
-    options: tuple[str, ...]
-    own: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-
-_FIGURES = ("--env", "--seconds", "--rounds", "--out")
-SUBCOMMANDS = {
-    "actor": Subcommand(
-        "env steps/s of one actor at batch 1, per policy and runtime; step latencies", _FIGURES
-    ),
-    "learner": Subcommand(
-        "agent steps/s of the learner runner and of a learner update, per GTrXL size", _FIGURES
-    ),
-    "distill": Subcommand(
-        "agent steps distilled per second by N_D threads",
-        (*_FIGURES, "--workers"),
-        {"--seconds": {"help": "each N_D value runs seconds x rounds (default: %(default)s)"}},
-    ),
-    "envs": Subcommand(
-        "raw env steps/s of the paper's envs",
-        ("--env-steps", "--rounds", "--out"),
-        {"--rounds": {"help": "runs per env, one seed each; medians (default: %(default)s)"}},
-    ),
-    "pool": Subcommand(
-        "env steps/s from actor pools (processes, Ray), and their start-up", (*_FIGURES, "--actors")
-    ),
-    "soak": Subcommand(
-        "ALD on actor processes while actors are killed, with checkpoints and a resume",
-        ("--env", "--actors", "--minutes", "--kill-every", "--out"),
-    ),
-    "startup": Subcommand(
-        "seconds to the first env step and PSS, per way of building the envs",
-        ("--env", "--rounds", "--out"),
-        {
-            "--rounds": {
-                "help": "fresh interpreters per way, in rotating order; medians (default: %(default)s)"
-            }
-        },
-    ),
-    "external": Subcommand(
-        "ALD, VMPO-LSTM and RecurrentPPO side by side on public memory benchmarks",
-        ("--envs", "--methods", "--seeds", "--steps", "--out", "--report"),
-        {
-            "--out": {
-                "default": Path("experiments/results/external"),
-                "help": "the folder of the runs, the table and the curves (default: %(default)s)",
-            }
-        },
-    ),
-    "all": Subcommand(
-        "actor, learner, distill, envs and pool, in one run",
-        (*_FIGURES, "--workers", "--env-steps", "--actors"),
-        {
-            "--workers": {"help": "distill's N_D values (default: 1 2 4 8)"},
-            "--env-steps": {"help": "envs' steps per run (default: %(default)s)"},
-            "--actors": {"help": "pool's actor processes (default: %(default)s)"},
-        },
-    ),
-}
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The command line: one subcommand per measurement, each with only the options it reads."""
-    parser = argparse.ArgumentParser(
-        prog="python -m sb3_ald.bench",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    subcommands = parser.add_subparsers(dest="what", required=True, metavar="{" + ",".join(SUBCOMMANDS) + "}")
-    for name, subcommand in SUBCOMMANDS.items():
-        # no abbreviations: `envs --env X` would otherwise set --env-steps
-        sub = subcommands.add_parser(
-            name, help=subcommand.summary, description=f"{subcommand.summary}.", allow_abbrev=False
-        )
-        for option in subcommand.options:
-            sub.add_argument(option, **{**OPTIONS[option], **subcommand.own.get(option, {})})
-    return parser
-
-
-def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
-    if args.what == "external":
-        th.set_num_threads(1)
-        bench_external(args.envs, args.seeds, args.steps, args.out, args.methods, args.report)
-        return
-    if args.what == "soak":
-        _report_soak(args)
-        return
-    if args.what == "startup":
-        _report_startup(args)
-        return
-
-    th.set_num_threads(1)
-    benches = {
-        "actor": lambda: bench_actors(args.env, args.seconds, args.rounds),
-        "learner": lambda: bench_learner(args.env, args.seconds, args.rounds),
-        "distill": lambda: bench_distill(args.env, args.seconds * args.rounds, args.workers),
-        "envs": lambda: bench_envs(args.env_steps, args.rounds),
-        "pool": lambda: bench_pool(args.env, args.seconds, args.rounds, args.actors),
-    }
-    chosen = list(benches) if args.what == "all" else [args.what]
-    results = {}
-    for name in chosen:
-        results[name] = benches[name]()
-        unit = {"actor": "env steps/s", "learner": "agent steps/s", "distill": "agent steps/s"}.get(
-            name, "env steps/s"
-        )
-        where = "the paper's envs" if name == "envs" else args.env
-        print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {where})")
-        for key, sps in results[name]["median_sps"].items():
-            print(f"  {key:60s} {sps:>12,.0f}")
-        for key, ratio in results[name].get("ratios", {}).items():
-            print(f"  {key:60s} {ratio:>11.1f}x")
-        for key, seconds in results[name].get("startup_s", {}).items():
-            print(f"  {key + ' start-up (s)':60s} {seconds:>12.1f}")
-        for key, latency in results[name].get("latency_us", {}).items():
-            p50, p99 = latency["p50_us"], latency["p99_us"]
-            print(f"  {key + ' step latency p50 / p99 (us)':60s} {p50:>5.1f} / {p99:.1f}")
-    if args.out:
-        report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), **results}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
-
-
-def _report_startup(args: argparse.Namespace) -> None:
-    from sb3_ald.startup import bench_startup
-
-    with tempfile.TemporaryDirectory(prefix="sb3-ald-startup-") as scratch:
-        result = bench_startup(args.env, args.rounds, Path(scratch))
-    print(
-        f"startup ({args.env}, median of {args.rounds} fresh interpreters): first env step, PSS of the tree"
-    )
-    for name, m in result["median"].items():
-        print(f"  {name:66s} {m['seconds']:6.1f} s {m['pss_mb']:8,.0f} MB {m['processes']:4.0f} processes")
-    if args.out:
-        report = {
-            "date": date.today().isoformat(),
-            "machine": machine(),
-            "args": vars(args),
-            "startup": result,
-        }
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
-
-
-def _report_soak(args: argparse.Namespace) -> None:
-    from sb3_ald.soak import soak
-
-    result = soak(args.minutes, args.env, args.actors, args.kill_every)
-    for key, value in result.items():
-        if key != "rss_samples_mb":
-            print(f"  {key:28s} {value}")
-    if args.out:
-        report = {"date": date.today().isoformat(), "machine": machine(), "args": vars(args), "soak": result}
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
-        print(f"wrote {args.out}")
-
-
-if __name__ == "__main__":
-    main()
