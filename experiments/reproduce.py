@@ -338,7 +338,7 @@ def run(
         "learner_busy": learner.work.total_seconds / wall,
         "learner_idle": learner.starved.total_seconds / wall,  # waiting for data
         "learner_paced": learner.paced.total_seconds / wall,  # ALD: waiting for the distill workers
-        "dprl": model._dprl() if algo == "ald" else None,  # actor agent steps distilled per learner step
+        "dprl": model.distillation.dprl if algo == "ald" else None,  # distilled per learner step
         "final_return": curve.rows[-1][2] if curve.rows else None,
         "final_success": curve.rows[-1][3] if curve.rows else None,
     }

@@ -25,7 +25,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
-from sb3_ald.external import WRAPPERS, make_envs, ppo_lstm_settings, with_training_statistics
+from sb3_ald.bench.external import WRAPPERS, make_envs, ppo_lstm_settings, with_training_statistics
 from sb3_ald.paper_envs import machine
 from sb3_ald.preset import linear_schedules
 from sb3_ald.registry import register_envs
@@ -112,14 +112,14 @@ def run(
 
     model.objective.stats.record = keep  # type: ignore[method-assign]
     if algo == "ald":
-        distill_record = model._distiller.stats.record
+        distill_record = model.distillation.distiller.stats.record
         distill_history: list[dict[str, float]] = []
 
         def keep_distill(stats: dict[str, float]) -> None:
             distill_history.append(dict(stats))
             distill_record(stats)
 
-        model._distiller.stats.record = keep_distill  # type: ignore[method-assign]
+        model.distillation.distiller.stats.record = keep_distill  # type: ignore[method-assign]
     began = time.perf_counter()
     model.learn(steps)
     seconds = time.perf_counter() - began

@@ -13,28 +13,30 @@ parameters. ``predict`` runs the actor: it is the model to deploy.
 from __future__ import annotations
 
 import inspect
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ald.actor_runtimes import RuntimeFactory
-from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
+from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
-from sb3_ald.distill import Distiller, HogwildAdam
+from sb3_ald.distill import HogwildAdam
+from sb3_ald.distillation import Distillation
 from sb3_ald.learning.objective import LossTerm
-from sb3_ald.policies import POLICY_ALIASES, RecurrentSequencePolicy
-from sb3_ald.sync import Pacer, SharedExclusiveLock
+from sb3_ald.policies import (
+    POLICY_ALIASES,
+    AsymmetricPolicy,
+    GTrXLPolicy,
+    LstmPolicy,
+    RecurrentSequencePolicy,
+)
 from sb3_ald.vmpo import VMPO
 
 SelfALD = TypeVar("SelfALD", bound="ALD")
 
-# DpRL of the synchronous mode when `target_dprl` is None: the calibration's 4 distill steps per update.
-_SYNC_DPRL = 4.0
 
 
 class ALD(VMPO):
@@ -63,6 +65,13 @@ class ALD(VMPO):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
+    learner: RecurrentSequencePolicy  # built in _setup_model
+    # ALD's presets (sb3_ald/presets/ald[_cpu].yml) are for its LSTM actor
+    preset_families: ClassVar[tuple[tuple[type, str | None], ...]] = (
+        (AsymmetricPolicy, None),
+        (GTrXLPolicy, None),
+        (LstmPolicy, "ald"),
+    )
     distill_learning_rate: float | None = None  # what models saved before the setting existed load with
 
     def __init__(
@@ -182,13 +191,6 @@ class ALD(VMPO):
             _init_setup_model=_init_setup_model,
         )
 
-    @classmethod
-    def preset_family(cls, policy: str | type[RecurrentSequencePolicy]) -> str:
-        """ALD's presets (``sb3_ald/presets/ald[_cpu].yml``) are for its LSTM actor."""
-        if super().preset_family(policy) != "vmpo":
-            raise ValueError(f"ALD's presets are for an LSTM actor, got policy={policy!r}")
-        return "ald"
-
     # ------------------------------------------------------------------ setup, save, load
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
@@ -197,29 +199,29 @@ class ALD(VMPO):
         self.learner = self.learner_policy_class(
             self.observation_space, self.action_space, self.lr_schedule, **learner_kwargs
         ).to(self.device)
-        super()._setup_model()  # the actor (self.policy), the duals, the acting and target copies
+        super()._setup_model()  # the actor (self.policy), its copies, the runner and the objective
         self.policy.optimizer = HogwildAdam(self.policy.parameters(), lr=self._distill_lr())
-        self.replay = ReplayBuffer(self.replay_size, seed=self.seed)
-        inline = not self.async_learner or self.n_distill_workers == 0
-        self._pacer = Pacer(_SYNC_DPRL if self.target_dprl is None and inline else self.target_dprl)
-        # the target learner's outputs go to the replay, and wake the distill workers
-        self.runner.sinks += [self.replay.add, lambda _: self._pacer.data_arrived()]
-        self.objective.terms.append(actor_kl_term(self.learner, self.learner_kl_coef))
-        self._distill_lock = SharedExclusiveLock()  # workers apply under its shared side
-        self._distiller = Distiller(
+        self.distillation = Distillation(
             self.policy,
-            self.policy.optimizer,
-            self.replay,
-            self.distill_batch_size,
-            self.distill_policy_coef,
-            self.distill_value_coef,
-            self.n_distill_workers,
-            pacer=self._pacer,
-            lock=self._distill_lock,
-            after_step=self._after_distill_step,
+            self.learner,
+            self.channel,
+            self._params_lock,
+            replay_size=self.replay_size,
+            batch_size=self.distill_batch_size,
+            policy_coef=self.distill_policy_coef,
+            value_coef=self.distill_value_coef,
+            n_workers=self.n_distill_workers,
+            actor_update_interval=self.actor_update_interval,
+            target_dprl=self.target_dprl,
+            inline=not self.async_learner or self.n_distill_workers == 0,
+            paced=self._learner_loop.paced,
             learning_rate=self._distill_lr,
+            seed=self.seed,
         )
-        self._publish_actor()
+        self.parts.append(self.distillation)
+        self.runner.sinks.append(self.distillation.receive)  # the target's outputs: distillation's targets
+        self.objective.terms.append(actor_kl_term(self.learner, self.learner_kl_coef))
+        self.distillation.publish_actor()
 
     def _distill_lr(self) -> float:
         """The actor's distillation rate: its own, else the learner's schedule at the current progress."""
@@ -236,142 +238,6 @@ class ALD(VMPO):
         default = inspect.signature(self.policy_class.__init__).parameters.get("features_extractor_class")
         return None if default is None or default.default is inspect.Parameter.empty else default.default
 
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "learner",
-            "replay",
-            "_distiller",
-            "_pacer",
-            "_distill_lock",
-        ]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        names, others = super()._get_torch_save_params()
-        return [*names, "learner", "learner.optimizer"], others
-
-    def _publish_loaded(self) -> None:
-        """The learner's target from the learner, the acting copy from the actor, both as loaded: the
-        actor's PopArt statistics follow the learner's at its next publish, so loading touches only what
-        it loads."""
-        self._publish_target()
-        self.channel.publish(lambda: self._snapshot(self.policy))
-
-    @contextmanager
-    def _consistent(self) -> Iterator[None]:
-        """Also between two distill steps: no HOGWILD! update is half-applied in what is saved."""
-        with self._distill_lock.exclusive(), super()._consistent():
-            yield
-
-    def _resume_state(self) -> dict[str, Any]:
-        pacer = self._pacer
-        return {
-            **super()._resume_state(),
-            "replay": self.replay.state_dict(),
-            "distill_steps": self._distiller.steps,
-            "pacer": (pacer.learned, pacer.distilled, len(self.replay) > 0),
-        }
-
-    def _load_resume_state(self, state: dict[str, Any]) -> None:
-        super()._load_resume_state(state)
-        self.replay.load_state_dict(state["replay"])
-        self._distiller.steps = state["distill_steps"]
-        self._pacer.learned, self._pacer.distilled, has_data = state["pacer"]
-        if has_data:
-            self._pacer.data_arrived()
-
-    def learn(
-        self: SelfALD,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int | None = None,
-        tb_log_name: str = "ALD",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfALD:
-        """VMPO's loop with the distill workers alongside; TensorBoard runs are named ``ALD_<n>``."""
-        return super().learn(
-            total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar
-        )
-
-    # ------------------------------------------------------------------ the loop's hooks
-    @property
-    def learner_model(self) -> RecurrentSequencePolicy:
-        return self.learner
-
-    def _start_workers(self) -> None:
-        self._pacer.open()
-        super()._start_workers()
-        if self.async_learner:
-            self._distiller.start()
-
-    def _stop_workers(self) -> None:
-        self._pacer.close()  # wakes the learner and the workers wherever they wait on each other
-        try:
-            self._distiller.stop()
-        finally:  # a Ctrl-C while waiting for the distill workers still stops the learner
-            super()._stop_workers()
-
-    def _check_workers(self) -> None:
-        super()._check_workers()
-        self._distiller.check()
-
-    def _submit(self, rollout: TrajectoryBatch) -> None:
-        self._distiller.check()
-        super()._submit(rollout)
-
-    def _publish_target(self) -> None:
-        """Only the learner's target: the acting copy follows the distilled actor, not the learner."""
-        self.target_policy.load_state_dict(self._snapshot(self.learner))
-
-    # ------------------------------------------------------------------ distillation pacing
-    def _dprl(self) -> float:
-        return self._pacer.ratio
-
-    def _learner_update(self, batch: TrajectoryBatch) -> None:
-        super()._learner_update(batch)
-        self._pacer.add_learned(batch.n_steps * batch.n_trajectories)
-
-    def _after_learner_update(self) -> None:
-        """Without distill threads (synchronous, or N_D = 0), distill inline up to the DpRL; with them,
-        wait while they are behind (woken by their progress, or by training stopping)."""
-        if not self.async_learner or self.n_distill_workers == 0:
-            while self._pacer.distill_behind() and self._distiller.step():
-                pass
-            return
-        self._pacer.wait_for_distillation()
-
-    def _after_distill_step(self, count: int) -> None:
-        if count % self.actor_update_interval == 0:
-            self._publish_actor()
-
-    def _publish_actor(self) -> None:
-        """Publish the actor to the acting copy, between two distill steps, with the learner's PopArt
-        statistics.
-
-        The actor's value head follows the learner's statistics, its layer rescaled so that its
-        predicted returns are kept; distillation normalises the replay's targets with them.
-        """
-
-        def snapshot() -> dict[str, th.Tensor]:
-            with self._distill_lock.exclusive(), self._params_lock:
-                learner = self.learner.value_net
-                self.policy.value_net.set_statistics(learner.mu, learner.nu, learner.count)
-                return self._snapshot(self.policy)
-
-        self.channel.publish(snapshot)
-
-    # ------------------------------------------------------------------ logging
-    def dump_logs(self, iteration: int = 0) -> None:
-        for key, value in self._distiller.stats.pop().items():
-            self.logger.record(key, value)
-        _, distill_sps, _ = self._distiller.work.pop()
-        self.logger.record("time/distill_sps", distill_sps)
-        # the share of the learner's time spent waiting for distillation
-        self.logger.record("time/learner_paced", self._learner_loop.paced.pop()[2])
-        self.logger.record("train/dprl_ratio", self._dprl() if self._pacer.learned else 0.0)
-        self.logger.record("train/skipped_distill_steps", self._distiller.skipped)
-        super().dump_logs(iteration)
 
 
 def actor_kl_term(learner: RecurrentSequencePolicy, coef: float) -> LossTerm:

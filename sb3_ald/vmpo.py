@@ -21,7 +21,7 @@ import random
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -42,6 +42,7 @@ from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_ru
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.channel import ParameterChannel
 from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
+from sb3_ald.distillation import Part
 from sb3_ald.distributions import env_actions, make_distribution
 from sb3_ald.learner import LearnerLoop
 from sb3_ald.learning.objective import VMPOObjective
@@ -168,6 +169,13 @@ class VMPO(OnPolicyAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
     policy: RecurrentSequencePolicy
+    #: a separate model that trains and never acts (ALD's GTrXL); None: the policy trains itself
+    learner: RecurrentSequencePolicy | None = None
+    preset_families: ClassVar[tuple[tuple[type, str | None], ...]] = (
+        (AsymmetricPolicy, "asymmetric"),
+        (GTrXLPolicy, "vmpo_gtrxl"),
+        (LstmPolicy, "vmpo"),
+    )
     # what models saved before these settings existed load with
     vtrace_lambda: float = 1.0
     dual_learning_rate: float | None = None
@@ -324,16 +332,16 @@ class VMPO(OnPolicyAlgorithm):
     # ------------------------------------------------------------------ presets
     @classmethod
     def preset_family(cls, policy: str | type[RecurrentSequencePolicy]) -> str:
-        """The preset family (``sb3_ald/presets/<family>[_cpu].yml``) of a baseline, by its policy."""
+        """The preset family (``sb3_ald/presets/<family>[_cpu].yml``) of a policy: the first entry of
+        ``preset_families`` whose class it is, where a family of None means no preset takes it."""
         policy_class = cls.policy_aliases.get(policy) if isinstance(policy, str) else policy
-        for base, family in (
-            (AsymmetricPolicy, "asymmetric"),
-            (GTrXLPolicy, "vmpo_gtrxl"),
-            (LstmPolicy, "vmpo"),
-        ):
+        for base, family in cls.preset_families:
             if isinstance(policy_class, type) and issubclass(policy_class, base):
+                if family is None:
+                    break
                 return family
-        raise ValueError(f"policy must be an LSTM, GTrXL or Asymmetric policy for a preset, got {policy!r}")
+        accepted = ", ".join(base.__name__ for base, family in cls.preset_families if family is not None)
+        raise ValueError(f"{cls.__name__}'s presets are for {accepted} policies, got policy={policy!r}")
 
     @classmethod
     def from_preset(cls: type[SelfVMPO], preset: str, env_id: str, **overrides: Any) -> SelfVMPO:
@@ -431,6 +439,7 @@ class VMPO(OnPolicyAlgorithm):
         self._acting_version = 0
         self._acting_state: Any = None
         self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
+        self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
 
     @staticmethod
     def _frozen_copy(policy: RecurrentSequencePolicy) -> RecurrentSequencePolicy:
@@ -454,10 +463,14 @@ class VMPO(OnPolicyAlgorithm):
             "_acting_state",
             "_pool_acting",
             "_non_finite",
+            "parts",
+            "learner",
+            *(name for name, value in vars(self).items() if any(value is part for part in self.parts)),
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer", "duals", "dual_optimizer"], []
+        learner = [] if self.learner is None else ["learner", "learner.optimizer"]
+        return ["policy", "policy.optimizer", "duals", "dual_optimizer", *learner], []
 
     def set_parameters(
         self,
@@ -471,13 +484,20 @@ class VMPO(OnPolicyAlgorithm):
         self._refresh_acting_policy()
 
     def _publish_loaded(self) -> None:
-        """Refresh the copies from freshly set parameters; in VMPO the target is also the acting copy."""
+        """Refresh the copies from freshly set parameters: the target, and the acting copy (the target
+        itself without a separate learner; else the policy as loaded, whose PopArt statistics follow the
+        learner's at its next publish, so that loading touches only what it loads)."""
         self._publish_target()
+        if self.learner is not None:
+            self.channel.publish(lambda: self._snapshot(self.policy))
 
     @contextmanager
     def _consistent(self) -> Iterator[None]:
         """Hold every parameter update off, at a step boundary: what saves and snapshots take."""
-        with self._params_lock:
+        with ExitStack() as stack:
+            for part in self.parts:
+                stack.enter_context(part.consistent())
+            stack.enter_context(self._params_lock)
             yield
 
     def get_parameters(self) -> dict[str, dict]:
@@ -511,6 +531,7 @@ class VMPO(OnPolicyAlgorithm):
 
     def _resume_state(self) -> dict[str, Any]:
         return {
+            **{key: value for part in self.parts for key, value in part.state_dict().items()},
             "learner": self._learner_loop.state_dict(),
             "runner_states": self.runner.state_dict(),
             "acting_state": self._acting_state,
@@ -535,6 +556,8 @@ class VMPO(OnPolicyAlgorithm):
         th.set_rng_state(state["rng"]["torch"])
         np.random.set_state(state["rng"]["numpy"])  # noqa: NPY002
         random.setstate(state["rng"]["random"])
+        for part in self.parts:
+            part.load_state_dict(state)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         _check_spaces(env, self)
@@ -549,7 +572,7 @@ class VMPO(OnPolicyAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int | None = None,
-        tb_log_name: str = "VMPO",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfVMPO:
@@ -557,9 +580,10 @@ class VMPO(OnPolicyAlgorithm):
 
         ``log_interval`` counts rollouts between log dumps; None dumps about every
         10,000 env steps, whatever the number of envs (a rollout is ``n_steps`` per env).
+        TensorBoard runs are named ``tb_log_name`` (default: the class's name, ``VMPO`` or ``ALD``) ``_<n>``.
         """
         total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
         if log_interval is None:
             n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors  # type: ignore[union-attr]
@@ -610,6 +634,8 @@ class VMPO(OnPolicyAlgorithm):
         return result
 
     def _start_workers(self) -> None:
+        for part in self.parts:
+            part.start()
         if self.async_learner:
             self._learner_loop.start()
         if self.actors != "vecenv":
@@ -623,15 +649,23 @@ class VMPO(OnPolicyAlgorithm):
 
     def _stop_workers(self) -> None:
         try:
-            self._stop_actors()
-        finally:
-            self._learner_loop.stop()
+            for part in self.parts:  # first: a learner that waits on a part is woken
+                part.stop()
+        finally:  # a Ctrl-C while waiting for a part's thread still stops the actors and the learner
+            try:
+                self._stop_actors()
+            finally:
+                self._learner_loop.stop()
 
     def _check_workers(self) -> None:
         """Re-raise what failed in a worker thread."""
         self._learner_loop.check()
+        for part in self.parts:
+            part.check()
 
     def _submit(self, rollout: TrajectoryBatch) -> None:
+        for part in self.parts:
+            part.check()
         if self.async_learner:
             self._learner_loop.put(rollout)
         else:
@@ -809,8 +843,8 @@ class VMPO(OnPolicyAlgorithm):
     # ------------------------------------------------------------------ learning (learner thread)
     @property
     def learner_model(self) -> RecurrentSequencePolicy:
-        """The model V-MPO trains (VMPO: the policy itself; ALD: the learner)."""
-        return self.policy
+        """The model V-MPO trains: the separate learner where there is one (ALD's), else the policy."""
+        return self.policy if self.learner is None else self.learner
 
     @property
     def acting_version(self) -> int:
@@ -825,6 +859,8 @@ class VMPO(OnPolicyAlgorithm):
     def _learner_update(self, batch: TrajectoryBatch) -> None:
         """The objective's update on one batch, at the learning rate of the current progress."""
         self.objective.update(batch, self.lr_schedule(self._current_progress_remaining))
+        for part in self.parts:
+            part.learned(batch)
 
     def _count_update(self) -> None:
         self._n_updates += 1
@@ -835,13 +871,19 @@ class VMPO(OnPolicyAlgorithm):
 
     def _after_learner_update(self) -> None:
         """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""
+        for part in self.parts:
+            part.after_update()
 
     def _snapshot(self, model: RecurrentSequencePolicy) -> dict[str, th.Tensor]:
         with self._params_lock:
             return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
     def _publish_target(self) -> None:
-        """Copy the online model into the target network; in VMPO the acting copy is that network."""
+        """Copy the online model into the target network; without a separate learner the acting copy is
+        that network too (with one, the acting copy follows the distilled actor instead)."""
+        if self.learner is not None:
+            self.target_policy.load_state_dict(self._snapshot(self.learner))
+            return
 
         def snapshot() -> dict[str, th.Tensor]:
             params = self._snapshot(self.learner_model)
@@ -870,6 +912,8 @@ class VMPO(OnPolicyAlgorithm):
         self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/skipped_updates", self.objective.skipped)
+        for part in self.parts:
+            part.record(self.logger)
         super().dump_logs(iteration)
 
 

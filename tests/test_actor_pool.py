@@ -346,7 +346,7 @@ def test_processes_learn_with_sb3_semantics(tmp_path):
     assert model.num_timesteps >= 1200 and model.num_timesteps == steps.n_calls
     assert set(steps.infos) == {1} and steps.actor_ids == {0, 1, 2}
     assert model.get_env().num_envs == 1 and model.n_actors == 3
-    assert model.n_updates > 0 and model._distiller.steps > 0
+    assert model.n_updates > 0 and model.distillation.distiller.steps > 0
     assert (tmp_path / "evaluations.npz").exists() and (tmp_path / "ald_600_steps.zip").exists()
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in (

@@ -50,7 +50,7 @@ def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
     model = make_ald(async_learner=async_learner)
     actor, learner = params(model.policy), params(model.learner)
     assert model.learn(512) is model
-    assert model.n_updates > 0 and model._distiller.steps > 0
+    assert model.n_updates > 0 and model.distillation.distiller.steps > 0
     assert not th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
     assert worker_threads() == []
     obs = model.env.reset()
@@ -72,7 +72,7 @@ def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_act
     model.objective.update(batch, model.learning_rate)
     assert th.equal(actor, params(model.policy)) and not th.equal(learner, params(model.learner))
     learner = params(model.learner)
-    assert model._distiller.step()
+    assert model.distillation.distiller.step()
     assert th.equal(learner, params(model.learner)) and not th.equal(actor, params(model.policy))
 
 
@@ -112,13 +112,13 @@ def test_runner_carries_the_learner_memory_across_rollouts():
         whole = model.target_policy.forward_sequence(obs, starts, model.target_policy.initial_state(4))
     th.testing.assert_close(th.cat([r.target_logits for r in rollouts]), whole.logits, atol=1e-5, rtol=1e-5)
     th.testing.assert_close(th.cat([r.target_values for r in rollouts]), whole.values, atol=1e-5, rtol=1e-5)
-    assert len(model.replay) == 8
+    assert len(model.distillation.replay) == 8
 
 
 def test_acting_copy_follows_the_distilled_actor_every_k_a_steps():
     model = make_ald(async_learner=False, actor_update_interval=3, target_dprl=1.0)
     model.learn(256)
-    expected_versions = 1 + model._distiller.steps // 3  # one at setup, then every K_A steps
+    expected_versions = 1 + model.distillation.distiller.steps // 3  # one at setup, then every K_A steps
     assert model.channel.latest[0] == expected_versions
     published = model.channel.latest[1]
     assert all(k in published for k in model.policy.state_dict())
@@ -129,8 +129,9 @@ def test_synchronous_dprl_and_determinism():
     for _ in range(2):
         model = make_ald(async_learner=False, target_dprl=3.0)
         model.learn(512)
-        assert model._dprl() >= 3.0
-        assert model._dprl() < 3.0 + 4 * 8 / model._learner_loop.work.total_items * 2  # at most a step over
+        assert model.distillation.dprl >= 3.0
+        learned = model.distillation.pacer.learned
+        assert model.distillation.dprl < 3.0 + 4 * 8 / learned * 2  # at most a step over
         runs.append((params(model.policy), params(model.learner)))
     th.testing.assert_close(runs[0][0], runs[1][0], rtol=0, atol=0)
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
@@ -140,7 +141,7 @@ def test_without_distill_threads_the_learner_thread_distills_inline():
     model = make_ald(n_distill_workers=0, target_dprl=3.0)
     actor = params(model.policy)
     model.learn(1024)
-    assert model._distiller.steps > 0 and model._dprl() >= 3.0
+    assert model.distillation.distiller.steps > 0 and model.distillation.dprl >= 3.0
     assert not th.equal(actor, params(model.policy))
     assert worker_threads() == []
 
@@ -150,7 +151,7 @@ def test_async_target_dprl_is_held():
     only while below it, so each of the N_D workers overshoots by at most one step."""
     model = make_ald(target_dprl=2.0, n_distill_workers=2)
     model.learn(2048)
-    learned, distilled = model._pacer.learned, model._pacer.distilled
+    learned, distilled = model.distillation.pacer.learned, model.distillation.pacer.distilled
     one_step = model.distill_batch_size * model.n_steps
     assert learned > 0
     assert 2.0 * learned <= distilled <= 2.0 * learned + model.n_distill_workers * one_step
@@ -339,7 +340,7 @@ def test_a_distill_worker_exception_stops_learn():
     def broken():
         raise FloatingPointError("distill boom")
 
-    model._distiller.step = broken
+    model.distillation.distiller.step = broken
     with pytest.raises(DistillError, match="distill boom"):
         model.learn(100_000)
     assert worker_threads() == []
@@ -388,7 +389,7 @@ def test_distillation_can_have_its_own_learning_rate():
     )
     assert model.policy.optimizer.param_groups[0]["lr"] == 2e-3
     model.learn(256)
-    assert model._distiller.steps > 0 and model.policy.optimizer.param_groups[0]["lr"] == 2e-3
+    assert model.distillation.distiller.steps > 0 and model.policy.optimizer.param_groups[0]["lr"] == 2e-3
     assert 0 < model.learner.optimizer.param_groups[0]["lr"] < 1e-3
 
 

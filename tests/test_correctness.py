@@ -104,7 +104,7 @@ def slow_applies(model: ALD, record: dict) -> None:
     per step, the actor after the apply and after the step's publishing (which rescales its value
     layer to the learner's PopArt statistics): the two whole states a save may see."""
     optimizer, apply = model.policy.optimizer, model.policy.optimizer.apply
-    distiller = model._distiller
+    distiller = model.distillation.distiller
     half, after_step = len(distiller._params) // 2, distiller._after_step
 
     def apply_in_two(grads):
@@ -173,7 +173,7 @@ def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
     def offer():
         for _ in range(50):
             offers.append((model.channel.publish(snapshot), mine.tick))
-            model._publish_actor()  # the distill workers' path, racing the others
+            model.distillation.publish_actor()  # the distill workers' path, racing the others
 
     threads = [threading.Thread(target=offer) for _ in range(8)]
     for thread in threads:
@@ -228,7 +228,7 @@ def test_replay_keeps_unnormalised_targets_and_the_actor_follows_the_learner_sca
         expected = model.target_policy.predict_values(
             batch.observations[:-1], batch.episode_starts[:-1], model.target_policy.initial_state(4)
         )
-    stored = model.replay._storage.target_values[:, :4]
+    stored = model.distillation.replay._storage.target_values[:, :4]
     th.testing.assert_close(stored, expected, atol=1e-5, rtol=1e-5)
 
     # the learner's scale moves: the actor takes it without changing the returns it predicts
@@ -236,7 +236,7 @@ def test_replay_keeps_unnormalised_targets_and_the_actor_follows_the_learner_sca
     with th.no_grad():
         before = model.policy.predict_values(obs, starts, state)
     model.learner.value_net.update(th.full((64,), 50.0))
-    model._publish_actor()
+    model.distillation.publish_actor()
     assert model.policy.value_net.mean == model.learner.value_net.mean
     with th.no_grad():
         th.testing.assert_close(model.policy.predict_values(obs, starts, state), before, atol=1e-4, rtol=1e-4)

@@ -62,7 +62,7 @@ def test_from_preset_builds_what_the_entry_says():
     assert type(gtrxl.policy).__name__ == "GTrXLPolicy"
     assert gtrxl.policy_kwargs == load_preset("vmpo_gtrxl", "cpu", "IMaze-9-v0")["policy_kwargs"]
     gtrxl.close()
-    with pytest.raises(ValueError, match="ALD's presets are for an LSTM actor"):
+    with pytest.raises(ValueError, match="ALD's presets are for LstmPolicy policies"):
         ALD.from_preset("cpu", "IMaze-9-v0", policy="GTrXLPolicy")
 
 
@@ -87,7 +87,7 @@ def test_from_preset_normalises_observations_as_rl_zoo3_does():
 def test_the_public_benchmark_entries_are_the_same_in_the_paper_and_cpu_presets(family):
     # rl-zoo3 reads each -conf file on its own and YAML cannot include another file, so these entries
     # are written twice; a change to one copy must reach the other.
-    from sb3_ald.external import ENVS
+    from sb3_ald.bench.external import ENVS
 
     paper = yaml.safe_load(preset_file(family, "paper").read_text())
     cpu = yaml.safe_load(preset_file(family, "cpu").read_text())

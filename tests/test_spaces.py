@@ -94,7 +94,7 @@ def test_dict_observations_travel_as_dicts_of_arrays():
     assert rollout.observations["image"].shape == (7, 2, 3, 36, 36)  # transposed by SB3, steps T + 1
     assert rollout.observations["image"].dtype == th.uint8  # images stay uint8 in the buffers
     model.runner.prepare(rollout)
-    sample = model.replay.sample(3)
+    sample = model.distillation.replay.sample(3)
     assert set(sample.observations) == {"image", "cue", "vec"} and sample.observations["vec"].shape == (
         6,
         3,

@@ -1,0 +1,194 @@
+"""Distillation, what ALD adds to the learner side: replay, pacing, distill workers, the actor's publishing.
+
+The runner hands each prepared batch to :meth:`Distillation.receive`, which keeps it in a FIFO replay and
+wakes the workers. ``n_workers`` threads (:class:`~sb3_ald.distill.Distiller`, HOGWILD!) distill the actor
+from replay samples, held to ``target_dprl`` against the learner by a :class:`~sb3_ald.sync.Pacer`; every
+``actor_update_interval`` distill steps the actor is published to the acting copy, its value head on the
+learner's PopArt statistics. The algorithm drives it through :class:`Part`'s hooks.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from typing import Any, Protocol
+
+import torch as th
+from stable_baselines3.common.logger import Logger
+
+from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
+from sb3_ald.channel import ParameterChannel
+from sb3_ald.distill import Distiller, HogwildAdam
+from sb3_ald.policies import RecurrentSequencePolicy
+from sb3_ald.stats import Throughput
+from sb3_ald.sync import Pacer, SharedExclusiveLock
+
+# DpRL of the inline mode when `target_dprl` is None: the calibration's 4 distill steps per update.
+_INLINE_DPRL = 4.0
+
+
+class Part(Protocol):
+    """What the algorithm shell runs beside its learner, through one ``learn()`` and its saves."""
+
+    def start(self) -> None:
+        """Before the learner starts."""
+
+    def stop(self) -> None:
+        """Before the learner stops; stops every thread of the part."""
+
+    def check(self) -> None:
+        """Re-raise what failed in the part's threads."""
+
+    def learned(self, batch: TrajectoryBatch) -> None:
+        """The learner updated on ``batch`` (in the learner's thread, timed as its work)."""
+
+    def after_update(self) -> None:
+        """After each learner update, outside its timed work (pacing)."""
+
+    def record(self, logger: Logger) -> None:
+        """Log what the part measured since the last call."""
+
+    def consistent(self) -> AbstractContextManager: ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """What an exact resume needs (``save_replay_buffer``)."""
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+class Distillation:
+    """The actor distilled from the learner's target outputs, by ``n_workers`` threads or inline.
+
+    :param actor: the actor (ALD's ``policy``), whose optimizer is a :class:`~sb3_ald.distill.HogwildAdam`.
+    :param learner: the learner, whose PopArt statistics the published actor takes.
+    :param channel: where the actor is published for the acting copy.
+    :param params_lock: the algorithm's lock on parameter changes, held with the distill lock to publish.
+    :param inline: distill in the learner's thread after each update, up to the DpRL (synchronous
+        learning, or no workers).
+    :param paced: the learner loop's account of its time in ``after_update``, logged as its paced share.
+    :param learning_rate: the distill rate now.
+    The other parameters are ALD's, documented there.
+    """
+
+    def __init__(
+        self,
+        actor: RecurrentSequencePolicy,
+        learner: RecurrentSequencePolicy,
+        channel: ParameterChannel,
+        params_lock: threading.RLock,
+        *,
+        replay_size: int,
+        batch_size: int,
+        policy_coef: float,
+        value_coef: float,
+        n_workers: int,
+        actor_update_interval: int,
+        target_dprl: float | None,
+        inline: bool,
+        paced: Throughput,
+        learning_rate: Callable[[], float],
+        seed: int | None,
+    ) -> None:
+        assert isinstance(actor.optimizer, HogwildAdam), "the actor's optimizer must be a HogwildAdam"
+        self.actor, self.learner, self.channel, self.params_lock = actor, learner, channel, params_lock
+        self.actor_update_interval, self.inline, self.paced = actor_update_interval, inline, paced
+        self.replay = ReplayBuffer(replay_size, seed=seed)
+        self.pacer = Pacer(_INLINE_DPRL if target_dprl is None and inline else target_dprl)
+        self.lock = SharedExclusiveLock()  # workers apply under its shared side, snapshots take it whole
+        self.distiller = Distiller(
+            actor,
+            actor.optimizer,
+            self.replay,
+            batch_size,
+            policy_coef,
+            value_coef,
+            n_workers,
+            pacer=self.pacer,
+            lock=self.lock,
+            after_step=self._after_step,
+            learning_rate=learning_rate,
+        )
+
+    # the runner's sink
+    def receive(self, batch: TrajectoryBatch) -> None:
+        """Keep a prepared batch in the replay and wake the workers."""
+        self.replay.add(batch)
+        self.pacer.data_arrived()
+
+    # publishing the actor
+    def publish_actor(self) -> int:
+        """Publish the actor to the acting copy, between two distill steps, with the learner's PopArt
+        statistics: its value layer is rescaled so that its predicted returns are kept, and distillation
+        normalises the replay's targets with them."""
+
+        def snapshot() -> dict[str, th.Tensor]:
+            with self.lock.exclusive(), self.params_lock:
+                learner = self.learner.value_net
+                self.actor.value_net.set_statistics(learner.mu, learner.nu, learner.count)
+                return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
+
+        return self.channel.publish(snapshot)
+
+    def _after_step(self, count: int) -> None:
+        if count % self.actor_update_interval == 0:
+            self.publish_actor()
+
+    @property
+    def dprl(self) -> float:
+        """Actor agent steps distilled per learner agent step, so far."""
+        return self.pacer.ratio
+
+    # the Part hooks
+    def start(self) -> None:
+        self.pacer.open()
+        if not self.inline:
+            self.distiller.start()
+
+    def stop(self) -> None:
+        self.pacer.close()  # wakes the learner and the workers wherever they wait on each other
+        self.distiller.stop()
+
+    def check(self) -> None:
+        self.distiller.check()
+
+    def learned(self, batch: TrajectoryBatch) -> None:
+        self.pacer.add_learned(batch.n_steps * batch.n_trajectories)
+
+    def after_update(self) -> None:
+        """Inline, distill up to the DpRL; with workers, wait while they are behind (woken by their
+        progress, or by training stopping)."""
+        if self.inline:
+            while self.pacer.distill_behind() and self.distiller.step():
+                pass
+            return
+        self.pacer.wait_for_distillation()
+
+    def record(self, logger: Logger) -> None:
+        for key, value in self.distiller.stats.pop().items():
+            logger.record(key, value)
+        logger.record("time/distill_sps", self.distiller.work.pop()[1])
+        logger.record("time/learner_paced", self.paced.pop()[2])  # the learner's share of waiting on it
+        logger.record("train/dprl_ratio", self.dprl if self.pacer.learned else 0.0)
+        logger.record("train/skipped_distill_steps", self.distiller.skipped)
+
+    @contextmanager
+    def consistent(self) -> Iterator[None]:
+        """Between two distill steps: no HOGWILD! update is half-applied in what is saved."""
+        with self.lock.exclusive():
+            yield
+
+    def state_dict(self) -> dict[str, Any]:
+        pacer = self.pacer
+        return {
+            "replay": self.replay.state_dict(),
+            "distill_steps": self.distiller.steps,
+            "pacer": (pacer.learned, pacer.distilled, len(self.replay) > 0),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.replay.load_state_dict(state["replay"])
+        self.distiller.steps = state["distill_steps"]
+        self.pacer.learned, self.pacer.distilled, has_data = state["pacer"]
+        if has_data:
+            self.pacer.data_arrived()
