@@ -354,10 +354,10 @@ def test_logs_are_dumped_by_env_steps_not_rollouts(monkeypatch):
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    import sb3_ald.vmpo
+    import sb3_ald.algorithm
     from sb3_ald.vmpo import VMPO
 
-    monkeypatch.setattr(sb3_ald.vmpo, "_LOG_EVERY_ENV_STEPS", 400)  # 10,000 takes too long here
+    monkeypatch.setattr(sb3_ald.algorithm, "_LOG_EVERY_ENV_STEPS", 400)  # 10,000 takes too long here
     model = VMPO("LstmPolicy", DummyVecEnv([lambda: gym.make("IMaze-9-v0")]), batch_size=2, verbose=1)
     dumps = []
     monkeypatch.setattr(model, "dump_logs", lambda iteration=0: dumps.append(model.num_timesteps))

@@ -1,0 +1,624 @@
+"""The SB3 shell that VMPO and ALD share: SB3's learn loop over the acting source, the learner and its parts.
+
+The acting copy steps a VecEnv for ``n_steps`` (or an actor pool sends whole trajectories) and hands each
+rollout to the learner loop: inline, or a thread fed by a bounded queue, so that acting and learning
+overlap. The loop runs the runner pass and the objective's updates; the parts beside it (ALD's
+distillation) start, stop, log and resume with it. Saves hold every parameter update off, and
+``save_replay_buffer`` writes what an exact resume needs.
+"""
+
+from __future__ import annotations
+
+import copy
+import random
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_ald.actor import ActorSpec, Trajectory
+from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.channel import ParameterChannel
+from sb3_ald.distillation import Part
+from sb3_ald.distributions import env_actions, make_distribution
+from sb3_ald.learner import LearnerLoop
+from sb3_ald.learning.objective import VMPOObjective
+from sb3_ald.learning.runner import Runner
+from sb3_ald.non_finite import NonFiniteWarning
+from sb3_ald.observations import (
+    assign_obs,
+    check_observation_space,
+    index_obs,
+    obs_as_tensor,
+    obs_zeros,
+)
+from sb3_ald.policies import (
+    RecurrentSequencePolicy,
+    index_state,
+)
+from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
+from sb3_ald.stats import Throughput
+
+SelfAlgorithm = TypeVar("SelfAlgorithm", bound="LearnerAlgorithm")
+_ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
+
+
+_LOG_EVERY_ENV_STEPS = 10_000
+
+
+def _close_progress_bars(callback: BaseCallback) -> None:
+    """Close the bars of SB3's ProgressBarCallbacks in a callback tree, as training would on its end."""
+    for child in getattr(callback, "callbacks", []):
+        _close_progress_bars(child)
+    if isinstance(callback, ProgressBarCallback) and getattr(callback, "pbar", None) is not None:
+        callback.pbar.close()
+
+
+class LearnerAlgorithm(OnPolicyAlgorithm):
+    """The SB3 shell of VMPO and ALD: the learn loop over acting, the learner and the parts beside it.
+
+    A subclass sets the settings as attributes (``n_steps``, ``batch_size``, ``actors``, ...), builds the
+    policy (and a separate ``learner``, if it has one), then calls :meth:`_setup_learner_loop`, which
+    builds the acting and target copies, the runner, the channel and the learner loop, and takes the
+    objective from :meth:`_make_objective`. Acting goes over a VecEnv (``actors="vecenv"``) or through an
+    actor pool; saves hold every update off (:meth:`_consistent`); ``save_replay_buffer`` writes what an
+    exact resume needs.
+    """
+
+    policy: RecurrentSequencePolicy
+    #: a separate model that trains and never acts (ALD's GTrXL); None: the policy trains itself
+    learner: RecurrentSequencePolicy | None = None
+    #: the objective's modules, saved with the model by these attribute names
+    objective_modules: tuple[str, ...] = ()
+    objective: VMPOObjective
+    # set by the subclass
+    n_steps: int
+    batch_size: int
+    queue_size: int
+    target_update_interval: int
+    async_learner: bool
+    actors: str
+    n_actors: int
+    max_actor_restarts: int
+    actor_runtime: Any
+
+    def _make_objective(self) -> VMPOObjective:
+        """The learner's objective, built once the models and the runner are."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ setup, save, load
+    def _setup_learner_loop(self) -> None:
+        """The parts that are rebuilt rather than saved: model copies, runner, objective, learner loop."""
+        # The acting copy belongs to the acting thread, the target copy to the learner thread; both
+        # are V-MPO's target network, refreshed together from the online model.
+        self.acting_policy = self._frozen_copy(self.policy)
+        self.target_policy = self._frozen_copy(self.learner_model)
+        # A learner that never acts carries its whole memory; an acting one only its critic's (Asymm. AC).
+        whole_state = self.learner_model is not self.policy
+        critic_memory = self.target_policy.split_state(self.target_policy.initial_state(1))[1] is not None
+        self.runner = Runner(
+            self.target_policy, whole_state, enabled=whole_state or self.use_vtrace or critic_memory
+        )
+        self._params_lock = threading.RLock()  # held while parameters change, and while saving them
+        self.objective = self._make_objective()
+        self._learner_loop = LearnerLoop(
+            self.runner.prepare,
+            self._learner_update,
+            self.batch_size,
+            self.queue_size,
+            self._after_learner_update,
+        )
+        self._acting_time = Throughput()
+        self.channel = ParameterChannel()  # the acting copy's next parameters
+        self._non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or obs
+        self._acting_version = 0
+        self._acting_state: Any = None
+        self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
+        self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
+
+    @staticmethod
+    def _frozen_copy(policy: RecurrentSequencePolicy) -> RecurrentSequencePolicy:
+        clone = copy.deepcopy(policy)
+        clone.optimizer = None  # type: ignore[assignment]
+        return clone.requires_grad_(False)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            *self.objective_modules,
+            "acting_policy",
+            "target_policy",
+            "runner",
+            "objective",
+            "_learner_loop",
+            "_acting_time",
+            "_params_lock",
+            "channel",
+            "_acting_state",
+            "_pool_acting",
+            "_non_finite",
+            "parts",
+            "learner",
+            *(name for name, value in vars(self).items() if any(value is part for part in self.parts)),
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        learner = [] if self.learner is None else ["learner", "learner.optimizer"]
+        return ["policy", "policy.optimizer", *self.objective_modules, *learner], []
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        with self._consistent():
+            super().set_parameters(load_path_or_dict, exact_match, device)
+        self._publish_loaded()
+        self._refresh_acting_policy()
+
+    def _publish_loaded(self) -> None:
+        """Refresh the copies from freshly set parameters: the target, and the acting copy (the target
+        itself without a separate learner; else the policy as loaded, whose PopArt statistics follow the
+        learner's at its next publish, so that loading touches only what it loads)."""
+        self._publish_target()
+        if self.learner is not None:
+            self.channel.publish(lambda: self._snapshot(self.policy))
+
+    @contextmanager
+    def _consistent(self) -> Iterator[None]:
+        """Hold every parameter update off, at a step boundary: what saves and snapshots take."""
+        with ExitStack() as stack:
+            for part in self.parts:
+                stack.enter_context(part.consistent())
+            stack.enter_context(self._params_lock)
+            yield
+
+    def get_parameters(self) -> dict[str, dict]:
+        with self._consistent():
+            return copy.deepcopy(super().get_parameters())
+
+    def save(self, *args: Any, **kwargs: Any) -> None:
+        """SB3's save of a consistent snapshot: no worker thread can half-update what it writes."""
+        with self._consistent():
+            super().save(*args, **kwargs)
+
+    # ------------------------------------------------------------------ exact resume
+    def save_replay_buffer(self, path: str | Path) -> None:
+        """Save what ``save`` leaves out and an exact resume needs, as SB3's off-policy algorithms do.
+
+        That is the learner's trajectories waiting for a full batch, the runner's memory per env, the
+        acting copy, its recurrent state and version, the target network and the RNG states (and ALD's
+        replay and pacing counters). ``load(path, env, force_reset=False)`` then
+        ``load_replay_buffer`` continues a run as if it had never stopped; call it between
+        ``learn()`` calls.
+        """
+        with self._consistent():
+            state = self._resume_state()
+        th.save(state, _with_suffix(path))
+
+    def load_replay_buffer(self, path: str | Path) -> None:
+        """Restore what :meth:`save_replay_buffer` wrote, into a model of the same settings."""
+        state = th.load(_with_suffix(path), map_location=self.device, weights_only=False)
+        with self._consistent():
+            self._load_resume_state(state)
+
+    def _resume_state(self) -> dict[str, Any]:
+        return {
+            **{key: value for part in self.parts for key, value in part.state_dict().items()},
+            "learner": self._learner_loop.state_dict(),
+            "runner_states": self.runner.state_dict(),
+            "acting_state": self._acting_state,
+            "acting_policy": self.acting_policy.state_dict(),
+            "acting_version": self._acting_version,
+            "published": self.channel.latest,
+            "target_policy": self.target_policy.state_dict(),
+            "rng": {
+                "torch": th.get_rng_state(),
+                "numpy": np.random.get_state(),  # noqa: NPY002 (the global generator SB3 seeds)
+                "random": random.getstate(),
+            },
+        }
+
+    def _load_resume_state(self, state: dict[str, Any]) -> None:
+        self._learner_loop.load_state_dict(state["learner"])
+        self.runner.load_state_dict(state["runner_states"])
+        self._acting_state = state["acting_state"]
+        self.acting_policy.load_state_dict(state["acting_policy"])
+        self._acting_version, self.channel.latest = state["acting_version"], state["published"]
+        self.target_policy.load_state_dict(state["target_policy"])
+        th.set_rng_state(state["rng"]["torch"])
+        np.random.set_state(state["rng"]["numpy"])  # noqa: NPY002
+        random.setstate(state["rng"]["random"])
+        for part in self.parts:
+            part.load_state_dict(state)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        check_spaces(env, self)
+        if self.actors != "vecenv":
+            env, self.n_actors = pool_env(env, self.actors, self.n_actors, self.seed)
+        super().set_env(env, force_reset)
+        self._acting_state = None
+
+    # ------------------------------------------------------------------ the loop
+    def learn(
+        self: SelfAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int | None = None,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfAlgorithm:
+        """Act and learn for ``total_timesteps`` env steps.
+
+        ``log_interval`` counts rollouts between log dumps; None dumps about every
+        10,000 env steps, whatever the number of envs (a rollout is ``n_steps`` per env).
+        TensorBoard runs are named ``tb_log_name`` (default: the class's name, ``VMPO`` or ``ALD``) ``_<n>``.
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
+        )
+        if log_interval is None:
+            n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors  # type: ignore[union-attr]
+            log_interval = max(1, round(_LOG_EVERY_ENV_STEPS / (self.n_steps * n_envs)))
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None
+        try:
+            self._learn_loop(total_timesteps, callback, log_interval)
+        except BaseException:
+            _close_progress_bars(callback)  # else tqdm complains as the interpreter shuts down
+            raise
+        self._check_workers()
+        callback.on_training_end()
+        return self
+
+    def _learn_loop(self, total_timesteps: int, callback: BaseCallback, log_interval: int) -> None:
+        assert self.env is not None
+        iteration = 0
+        try:
+            self._start_workers()  # inside: actors that fail to start must not leave the learner running
+            while self.num_timesteps < total_timesteps:
+                rollout = self.collect_rollouts(self.env, callback, self.n_steps)
+                if rollout is None:
+                    break
+                self._submit(rollout)
+                iteration += 1
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if iteration % log_interval == 0:
+                    self.dump_logs(iteration)
+            self._finish_workers()
+            if iteration % log_interval or iteration == 0:  # every learn() logs, however short
+                self.dump_logs(iteration)
+        finally:
+            self._stop_workers()
+
+    def _setup_learn(
+        self, total_timesteps: int, callback: MaybeCallback, *args: Any
+    ) -> tuple[int, BaseCallback]:
+        if self.actors != "vecenv" and self.env is not None and self.env.num_envs > 1:
+            # load(path, env) hands a VecEnv to the constructor before it knows of the pool
+            self.env, self.n_actors = pool_env(self.env, self.actors, self.n_actors, self.seed)
+            self.n_envs = 1
+        result = super()._setup_learn(total_timesteps, callback, *args)
+        n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
+        if self._acting_state is None or self.runner.n_envs != n_envs:
+            self._acting_state = self.acting_policy.initial_acting_state(n_envs)
+            self.runner.reset(n_envs)
+        return result
+
+    def _start_workers(self) -> None:
+        for part in self.parts:
+            part.start()
+        if self.async_learner:
+            self._learner_loop.start()
+        if self.actors != "vecenv":
+            self._start_actors()
+
+    def _finish_workers(self) -> None:
+        """A ``learn()`` that ends normally trains on every rollout it counted before it returns."""
+        self._stop_actors()
+        if self.async_learner:
+            self._learner_loop.drain()
+
+    def _stop_workers(self) -> None:
+        try:
+            for part in self.parts:  # first: a learner that waits on a part is woken
+                part.stop()
+        finally:  # a Ctrl-C while waiting for a part's thread still stops the actors and the learner
+            try:
+                self._stop_actors()
+            finally:
+                self._learner_loop.stop()
+
+    def _check_workers(self) -> None:
+        """Re-raise what failed in a worker thread."""
+        self._learner_loop.check()
+        for part in self.parts:
+            part.check()
+
+    def _submit(self, rollout: TrajectoryBatch) -> None:
+        for part in self.parts:
+            part.check()
+        if self.async_learner:
+            self._learner_loop.put(rollout)
+        else:
+            self._learner_loop.feed(rollout)
+
+    def close(self) -> None:
+        """Stop the worker threads and any actors, and close the envs (and their subprocesses)."""
+        self._stop_workers()
+        if self.env is not None:
+            close_env(self.env)
+
+    # ------------------------------------------------------------------ acting
+    def _refresh_acting_policy(self) -> None:
+        """Swap in the newest published parameters, between rollouts (never a half-written copy)."""
+        self._acting_version = self.channel.refresh(self.acting_policy, self._acting_version)
+
+    def collect_rollouts(  # type: ignore[override]
+        self, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
+    ) -> TrajectoryBatch | None:
+        """Step the envs with the acting copy for ``n_rollout_steps``; None if a callback stopped training.
+
+        With an actor pool, gather the next trajectories from the actors instead.
+        """
+        if self._pool_acting is not None:
+            return self._collect_from_actors(self._pool_acting, callback)
+        self._refresh_acting_policy()
+        policy, device, n_envs = self.acting_policy, self.device, env.num_envs
+        dist, space = policy.action_dist, self.observation_space
+        observations = obs_zeros(space, (n_rollout_steps + 1, n_envs), device)
+        episode_starts = th.zeros((n_rollout_steps + 1, n_envs), device=device)
+        logits = th.zeros((n_rollout_steps, n_envs, dist.n_params), device=device)
+        actions = th.zeros(
+            (n_rollout_steps, n_envs, *dist.action_shape), dtype=dist.action_dtype, device=device
+        )
+        reward_buf, truncation_values = th.zeros((2, n_rollout_steps, n_envs))
+        final_observations = obs_zeros(space, (n_rollout_steps, n_envs))
+        done_buf, truncation_buf = np.zeros((2, n_rollout_steps, n_envs), dtype=bool)
+        state = initial_state = self._acting_state
+        callback.on_rollout_start()
+        acting_s = 0.0
+        for t in range(n_rollout_steps):
+            began = time.perf_counter()
+            assign_obs(observations, t, self._last_obs)
+            episode_starts[t] = th.as_tensor(self._last_episode_starts)
+            # no state to reset on most steps: skip the masking then
+            starts = episode_starts[t] if self._last_episode_starts.any() else None
+            with th.no_grad():
+                logits[t], state = policy.act(index_obs(observations, t), starts, state)
+                actions[t] = dist.sample(logits[t])
+            try:
+                new_obs, rewards, dones, infos = env.step(
+                    env_actions(self.action_space, actions[t].cpu().numpy())
+                )
+            except _ENV_DIED as error:
+                close_env(env)
+                raise RuntimeError(f"an environment subprocess died: {error!r}") from error
+            self.num_timesteps += n_envs
+            self._non_finite.check(rewards, new_obs, self.num_timesteps, "env {}")
+            acting_s += time.perf_counter() - began
+            reward_buf[t] = th.as_tensor(rewards)
+            done_buf[t] = dones
+            if dones.any():
+                truncation_buf[t] = [
+                    done and info.get("TimeLimit.truncated", False)
+                    for done, info in zip(dones, infos, strict=True)
+                ]
+            if truncation_buf[t].any():
+                for i in np.flatnonzero(truncation_buf[t]):
+                    assign_obs(final_observations, (t, i), infos[i]["terminal_observation"])
+                truncation_values[t] = self._truncation_values(
+                    index_obs(final_observations, t), truncation_buf[t], state
+                )
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                # The envs moved on and this partial rollout is not trained on: carry on from where the
+                # envs are, and restart every memory there (acting, runner, learner) so none of them
+                # spans the steps that were dropped.
+                self._last_obs, self._last_episode_starts = new_obs, np.ones_like(dones)
+                self._acting_state = state
+                return None
+            self._update_info_buffer(infos, dones)
+            self._last_obs, self._last_episode_starts = new_obs, dones
+        assign_obs(observations, -1, self._last_obs)
+        episode_starts[-1] = th.as_tensor(self._last_episode_starts)
+        self._acting_state = state
+        self._acting_time.add(acting_s, n_rollout_steps * n_envs)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return TrajectoryBatch(
+            observations=observations,
+            episode_starts=episode_starts,
+            actions=actions,
+            rewards=reward_buf.to(device),
+            terminations=th.as_tensor(done_buf & ~truncation_buf, device=device),
+            truncations=th.as_tensor(truncation_buf, device=device),
+            truncation_values=truncation_values.to(device),
+            final_observations=obs_as_tensor(final_observations, device),
+            behaviour_logits=logits,
+            initial_state=initial_state,
+            env_ids=th.arange(n_envs),
+        )
+
+    def _start_actors(self) -> None:
+        """Start an actor pool for this ``learn()`` with the newest acting parameters."""
+        assert self.env is not None
+        spec = ActorSpec(
+            env_spec(self.env, self.actors),
+            self.policy_class,  # type: ignore[arg-type]
+            self.policy_kwargs,
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            self.n_steps,
+            self.actor_runtime,
+        )
+        acting = PoolActing(spec, self.actors, self.n_actors, self.max_actor_restarts, self.seed, self.device)
+        self._pool_acting = acting
+        self._refresh_acting_policy()
+        acting.start((self._acting_version, self.acting_policy.state_dict()))
+
+    def _stop_actors(self) -> None:
+        acting, self._pool_acting = self._pool_acting, None
+        if acting is not None:
+            acting.stop()
+
+    def _collect_from_actors(self, acting: PoolActing, callback: BaseCallback) -> TrajectoryBatch | None:
+        """The pool's next batch, its env steps counted by the callbacks; None if one stopped training."""
+        callback.on_rollout_start()
+        batch = acting.collect(
+            lambda: self.channel.latest,
+            lambda trajectory: self._on_trajectory(trajectory, callback),
+            self._check_workers,
+        )
+        if batch is not None:
+            callback.on_rollout_end()
+        return batch
+
+    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
+        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
+        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
+        new_obs, actor = index_obs(trajectory.observations, slice(1, None)), f"actor {trajectory.actor_id}"
+        self._non_finite.check(trajectory.rewards, new_obs, self.num_timesteps, actor)
+        dones = trajectory.dones
+        for t in range(trajectory.n_steps):
+            self.num_timesteps += 1
+            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
+            callback.update_locals(
+                {
+                    "infos": infos,
+                    "dones": step_dones,
+                    "rewards": trajectory.rewards[t : t + 1],
+                    "actions": trajectory.actions[t : t + 1],
+                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
+                    "actor_id": trajectory.actor_id,
+                }
+            )
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, step_dones)
+        return True
+
+    def _truncation_values(
+        self, final_observations: th.Tensor, truncated: np.ndarray, state: Any
+    ) -> th.Tensor:
+        """The acting copy's value of the final observation of each episode a time limit cut (the
+        runner pass replaces them with the target network's, where it runs)."""
+        idx = th.as_tensor(np.flatnonzero(truncated))
+        values = th.zeros(len(truncated))
+        with th.no_grad():
+            values[idx] = self.acting_policy.terminal_values(
+                obs_as_tensor(index_obs(final_observations, idx), self.device), index_state(state, idx)
+            ).cpu()
+        return values
+
+    # ------------------------------------------------------------------ learning (learner thread)
+    @property
+    def learner_model(self) -> RecurrentSequencePolicy:
+        """The model V-MPO trains: the separate learner where there is one (ALD's), else the policy."""
+        return self.policy if self.learner is None else self.learner
+
+    @property
+    def acting_version(self) -> int:
+        """The version of the published parameters the acting copy holds (0: those it was built with)."""
+        return self._acting_version
+
+    @property
+    def n_updates(self) -> int:
+        """Learner updates (gradient steps) applied so far, over every ``learn()`` (saved with the model)."""
+        return self._n_updates
+
+    def _learner_update(self, batch: TrajectoryBatch) -> None:
+        """The objective's update on one batch, at the learning rate of the current progress."""
+        self.objective.update(batch, self.lr_schedule(self._current_progress_remaining))
+        for part in self.parts:
+            part.learned(batch)
+
+    def _count_update(self) -> None:
+        self._n_updates += 1
+
+    def _refresh_target_every_interval(self) -> None:
+        if self._n_updates % self.target_update_interval == 0:
+            self._publish_target()
+
+    def _after_learner_update(self) -> None:
+        """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""
+        for part in self.parts:
+            part.after_update()
+
+    def _snapshot(self, model: RecurrentSequencePolicy) -> dict[str, th.Tensor]:
+        with self._params_lock:
+            return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    def _publish_target(self) -> None:
+        """Copy the online model into the target network; without a separate learner the acting copy is
+        that network too (with one, the acting copy follows the distilled actor instead)."""
+        if self.learner is not None:
+            self.target_policy.load_state_dict(self._snapshot(self.learner))
+            return
+
+        def snapshot() -> dict[str, th.Tensor]:
+            params = self._snapshot(self.learner_model)
+            self.target_policy.load_state_dict(params)
+            return params
+
+        self.channel.publish(snapshot)
+
+    # ------------------------------------------------------------------ logging
+    def dump_logs(self, iteration: int = 0) -> None:
+        for key, value in self.objective.stats.pop().items():
+            self.logger.record(key, value)
+        actor_sps, _, _ = self._acting_time.pop()
+        _, learner_sps, _ = self._learner_loop.work.pop()
+        _, _, learner_starved = self._learner_loop.starved.pop()
+        if (acting := self._pool_acting) is not None:
+            # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
+            actor_sps, actor_sps_sum = acting.rates.pop()
+            self.logger.record("time/actor_sps_sum", actor_sps_sum)
+            self.logger.record("actors/restarts", acting.pool.restarts)
+            self.logger.record("actors/lost_steps", acting.pool.lost_steps)
+            for key, value in acting.stats.pop().items():
+                self.logger.record(key, value)
+        self.logger.record("time/actor_sps", actor_sps)
+        self.logger.record("time/learner_sps", learner_sps)
+        self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/skipped_updates", self.objective.skipped)
+        for part in self.parts:
+            part.record(self.logger)
+        super().dump_logs(iteration)
+
+def _with_suffix(path: str | Path) -> Path:
+    path = Path(path)
+    return path if path.suffix else path.with_suffix(".pt")
+
+
+def check_spaces(env: Any, algo: object) -> None:
+    """Refuse, before anything starts, the spaces no policy here can take (with what is accepted)."""
+    name = type(algo).__name__
+    check_observation_space(env.observation_space, name)
+    try:
+        make_distribution(env.action_space)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
+
+
+def close_env(env: VecEnv) -> None:
+    """Close a VecEnv; if a worker died, closing politely fails, so terminate what is left."""
+    try:
+        env.close()
+    except Exception:
+        for process in getattr(env.unwrapped, "processes", []):
+            process.terminate()
+            process.join(timeout=5)
