@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import random
 import threading
-import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -29,27 +28,23 @@ from sb3_ald.actor import ActorSpec, Trajectory
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.channel import ParameterChannel
 from sb3_ald.distillation import Part
-from sb3_ald.distributions import env_actions, make_distribution
+from sb3_ald.distributions import make_distribution
 from sb3_ald.learner import LearnerLoop
 from sb3_ald.learning.objective import VMPOObjective
 from sb3_ald.learning.runner import Runner
 from sb3_ald.non_finite import NonFiniteWarning
 from sb3_ald.observations import (
-    assign_obs,
     check_observation_space,
     index_obs,
-    obs_as_tensor,
-    obs_zeros,
 )
 from sb3_ald.policies import (
     RecurrentSequencePolicy,
-    index_state,
 )
 from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
 from sb3_ald.stats import Throughput
+from sb3_ald.vecenv_acting import VecEnvActing, close_env
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="LearnerAlgorithm")
-_ENV_DIED = (EOFError, BrokenPipeError, ConnectionResetError)
 
 
 _LOG_EVERY_ENV_STEPS = 10_000
@@ -121,7 +116,8 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         self.channel = ParameterChannel()  # the acting copy's next parameters
         self._non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or obs
         self._acting_version = 0
-        self._acting_state: Any = None
+        acting = VecEnvActing(self.acting_policy, self.device, self._acting_time, self._non_finite)
+        self.vecenv_acting = acting  # actors="vecenv"; a pool is made for each learn()
         self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
         self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
 
@@ -143,7 +139,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             "_acting_time",
             "_params_lock",
             "channel",
-            "_acting_state",
+            "vecenv_acting",
             "_pool_acting",
             "_non_finite",
             "parts",
@@ -217,7 +213,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             **{key: value for part in self.parts for key, value in part.state_dict().items()},
             "learner": self._learner_loop.state_dict(),
             "runner_states": self.runner.state_dict(),
-            "acting_state": self._acting_state,
+            "acting_state": self.vecenv_acting.state,
             "acting_policy": self.acting_policy.state_dict(),
             "acting_version": self._acting_version,
             "published": self.channel.latest,
@@ -232,7 +228,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _load_resume_state(self, state: dict[str, Any]) -> None:
         self._learner_loop.load_state_dict(state["learner"])
         self.runner.load_state_dict(state["runner_states"])
-        self._acting_state = state["acting_state"]
+        self.vecenv_acting.state = state["acting_state"]
         self.acting_policy.load_state_dict(state["acting_policy"])
         self._acting_version, self.channel.latest = state["acting_version"], state["published"]
         self.target_policy.load_state_dict(state["target_policy"])
@@ -247,7 +243,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         if self.actors != "vecenv":
             env, self.n_actors = pool_env(env, self.actors, self.n_actors, self.seed)
         super().set_env(env, force_reset)
-        self._acting_state = None
+        self.vecenv_acting.state = None
 
     # ------------------------------------------------------------------ the loop
     def learn(
@@ -311,8 +307,8 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self.n_envs = 1
         result = super()._setup_learn(total_timesteps, callback, *args)
         n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
-        if self._acting_state is None or self.runner.n_envs != n_envs:
-            self._acting_state = self.acting_policy.initial_acting_state(n_envs)
+        if self.vecenv_acting.state is None or self.runner.n_envs != n_envs:
+            self.vecenv_acting.reset(n_envs)
             self.runner.reset(n_envs)
         return result
 
@@ -375,82 +371,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         if self._pool_acting is not None:
             return self._collect_from_actors(self._pool_acting, callback)
         self._refresh_acting_policy()
-        policy, device, n_envs = self.acting_policy, self.device, env.num_envs
-        dist, space = policy.action_dist, self.observation_space
-        observations = obs_zeros(space, (n_rollout_steps + 1, n_envs), device)
-        episode_starts = th.zeros((n_rollout_steps + 1, n_envs), device=device)
-        logits = th.zeros((n_rollout_steps, n_envs, dist.n_params), device=device)
-        actions = th.zeros(
-            (n_rollout_steps, n_envs, *dist.action_shape), dtype=dist.action_dtype, device=device
-        )
-        reward_buf, truncation_values = th.zeros((2, n_rollout_steps, n_envs))
-        final_observations = obs_zeros(space, (n_rollout_steps, n_envs))
-        done_buf, truncation_buf = np.zeros((2, n_rollout_steps, n_envs), dtype=bool)
-        state = initial_state = self._acting_state
-        callback.on_rollout_start()
-        acting_s = 0.0
-        for t in range(n_rollout_steps):
-            began = time.perf_counter()
-            assign_obs(observations, t, self._last_obs)
-            episode_starts[t] = th.as_tensor(self._last_episode_starts)
-            # no state to reset on most steps: skip the masking then
-            starts = episode_starts[t] if self._last_episode_starts.any() else None
-            with th.no_grad():
-                logits[t], state = policy.act(index_obs(observations, t), starts, state)
-                actions[t] = dist.sample(logits[t])
-            try:
-                new_obs, rewards, dones, infos = env.step(
-                    env_actions(self.action_space, actions[t].cpu().numpy())
-                )
-            except _ENV_DIED as error:
-                close_env(env)
-                raise RuntimeError(f"an environment subprocess died: {error!r}") from error
-            self.num_timesteps += n_envs
-            self._non_finite.check(rewards, new_obs, self.num_timesteps, "env {}")
-            acting_s += time.perf_counter() - began
-            reward_buf[t] = th.as_tensor(rewards)
-            done_buf[t] = dones
-            if dones.any():
-                truncation_buf[t] = [
-                    done and info.get("TimeLimit.truncated", False)
-                    for done, info in zip(dones, infos, strict=True)
-                ]
-            if truncation_buf[t].any():
-                for i in np.flatnonzero(truncation_buf[t]):
-                    assign_obs(final_observations, (t, i), infos[i]["terminal_observation"])
-                truncation_values[t] = self._truncation_values(
-                    index_obs(final_observations, t), truncation_buf[t], state
-                )
-
-            callback.update_locals(locals())
-            if not callback.on_step():
-                # The envs moved on and this partial rollout is not trained on: carry on from where the
-                # envs are, and restart every memory there (acting, runner, learner) so none of them
-                # spans the steps that were dropped.
-                self._last_obs, self._last_episode_starts = new_obs, np.ones_like(dones)
-                self._acting_state = state
-                return None
-            self._update_info_buffer(infos, dones)
-            self._last_obs, self._last_episode_starts = new_obs, dones
-        assign_obs(observations, -1, self._last_obs)
-        episode_starts[-1] = th.as_tensor(self._last_episode_starts)
-        self._acting_state = state
-        self._acting_time.add(acting_s, n_rollout_steps * n_envs)
-        callback.update_locals(locals())
-        callback.on_rollout_end()
-        return TrajectoryBatch(
-            observations=observations,
-            episode_starts=episode_starts,
-            actions=actions,
-            rewards=reward_buf.to(device),
-            terminations=th.as_tensor(done_buf & ~truncation_buf, device=device),
-            truncations=th.as_tensor(truncation_buf, device=device),
-            truncation_values=truncation_values.to(device),
-            final_observations=obs_as_tensor(final_observations, device),
-            behaviour_logits=logits,
-            initial_state=initial_state,
-            env_ids=th.arange(n_envs),
-        )
+        return self.vecenv_acting.collect(self, env, callback, n_rollout_steps)
 
     def _start_actors(self) -> None:
         """Start an actor pool for this ``learn()`` with the newest acting parameters."""
@@ -509,19 +430,6 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
                 return False
             self._update_info_buffer(infos, step_dones)
         return True
-
-    def _truncation_values(
-        self, final_observations: th.Tensor, truncated: np.ndarray, state: Any
-    ) -> th.Tensor:
-        """The acting copy's value of the final observation of each episode a time limit cut (the
-        runner pass replaces them with the target network's, where it runs)."""
-        idx = th.as_tensor(np.flatnonzero(truncated))
-        values = th.zeros(len(truncated))
-        with th.no_grad():
-            values[idx] = self.acting_policy.terminal_values(
-                obs_as_tensor(index_obs(final_observations, idx), self.device), index_state(state, idx)
-            ).cpu()
-        return values
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
@@ -612,13 +520,3 @@ def check_spaces(env: Any, algo: object) -> None:
         make_distribution(env.action_space)
     except ValueError as error:
         raise ValueError(f"{name}: {error}") from None
-
-
-def close_env(env: VecEnv) -> None:
-    """Close a VecEnv; if a worker died, closing politely fails, so terminate what is left."""
-    try:
-        env.close()
-    except Exception:
-        for process in getattr(env.unwrapped, "processes", []):
-            process.terminate()
-            process.join(timeout=5)

@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 
 from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
-from sb3_ald.algorithm import LearnerAlgorithm, check_spaces, close_env
+from sb3_ald.algorithm import LearnerAlgorithm, check_spaces
 from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
 from sb3_ald.learning.objective import VMPOObjective
 from sb3_ald.policies import (
@@ -43,6 +43,7 @@ from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wr
 from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.registry import register_envs
+from sb3_ald.vecenv_acting import close_env
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
