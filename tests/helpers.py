@@ -319,3 +319,10 @@ def load_experiment(name: str) -> ModuleType:
     sys.modules[spec.name] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
     return module
+
+
+def rollouts(model, n: int = 1) -> list:
+    """The model's next `n` rollouts, collected as learn() collects them but not trained on (SB3's set-up
+    of a learn() without the learning)."""
+    _, callback = model._setup_learn(10_000, None, True, "run", False)
+    return [model.collect_rollouts(model.env, callback, model.n_steps) for _ in range(n)]

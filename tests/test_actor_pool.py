@@ -436,10 +436,10 @@ def test_keyboard_interrupt_leaves_no_actor_process():
 def test_a_learner_failure_stops_the_actors(monkeypatch):
     model = make_ald(n_envs=2)
 
-    def broken(batch):
+    def broken(*args):
         raise RuntimeError("learner broke")
 
-    monkeypatch.setattr(model._learner_loop, "_update", broken)
+    monkeypatch.setattr(model.objective, "update", broken)
     with pytest.raises(RuntimeError, match="learner broke"):
         model.learn(10_000)
     assert children() == [] and worker_threads() == []

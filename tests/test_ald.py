@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import Interrupt, RecallEnv, TupleActions, worker_threads
+from helpers import Interrupt, RecallEnv, TupleActions, rollouts, worker_threads
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -60,8 +60,7 @@ def test_learn_trains_learner_and_actor_and_joins_its_threads(async_learner):
 
 def prepared_rollout(model: ALD) -> TrajectoryBatch:
     """One rollout through the learner runner, as the learner receives it."""
-    _, callback = model._setup_learn(10_000, None, True, "ALD", False)
-    return model.runner.prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+    return model.runner.prepare(rollouts(model)[0])
 
 
 def test_the_learner_update_moves_only_the_learner_and_distillation_only_the_actor():
@@ -104,14 +103,13 @@ def test_learner_kl_at_weight_zero_is_logged_but_not_backpropagated():
 def test_runner_carries_the_learner_memory_across_rollouts():
     """The runner's targets for two consecutive rollouts equal one pass over both (same target net)."""
     model = make_ald(async_learner=False, target_update_interval=1000)
-    _, cb = model._setup_learn(10_000, None, True, "ALD", False)
-    rollouts = [model.runner.prepare(model.collect_rollouts(model.env, cb, 8)) for _ in range(2)]
-    obs = th.cat([r.observations[:8] for r in rollouts])
-    starts = th.cat([r.episode_starts[:8] for r in rollouts])
+    prepared = [model.runner.prepare(rollout) for rollout in rollouts(model, 2)]
+    obs = th.cat([r.observations[:8] for r in prepared])
+    starts = th.cat([r.episode_starts[:8] for r in prepared])
     with th.no_grad():
         whole = model.target_policy.forward_sequence(obs, starts, model.target_policy.initial_state(4))
-    th.testing.assert_close(th.cat([r.target_logits for r in rollouts]), whole.logits, atol=1e-5, rtol=1e-5)
-    th.testing.assert_close(th.cat([r.target_values for r in rollouts]), whole.values, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(th.cat([r.target_logits for r in prepared]), whole.logits, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(th.cat([r.target_values for r in prepared]), whole.values, atol=1e-5, rtol=1e-5)
     assert len(model.distillation.replay) == 8
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch as th
 import torch.nn.functional as F
-from helpers import worker_threads
+from helpers import rollouts, worker_threads
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -43,8 +43,7 @@ def params(module: th.nn.Module) -> th.Tensor:
 
 
 def first_rollout(model: VMPO):
-    _, callback = model._setup_learn(10_000, None, True, "run", False)
-    return model.collect_rollouts(model.env, callback, model.n_steps)
+    return rollouts(model)[0]
 
 
 def test_ent_coef_takes_the_policy_entropy_off_the_loss():
@@ -105,7 +104,7 @@ def slow_applies(model: ALD, record: dict) -> None:
     layer to the learner's PopArt statistics): the two whole states a save may see."""
     optimizer, apply = model.policy.optimizer, model.policy.optimizer.apply
     distiller = model.distillation.distiller
-    half, after_step = len(distiller._params) // 2, distiller._after_step
+    half, after_step = len(list(model.policy.parameters())) // 2, distiller._after_step
 
     def apply_in_two(grads):
         apply([g if i < half else None for i, g in enumerate(grads)])
@@ -191,23 +190,21 @@ def test_publish_versions_are_unique_and_newer_means_newer_from_many_threads():
 def test_learn_trains_on_every_counted_rollout_and_the_runner_memory_has_no_hole():
     model = make_ald(target_update_interval=10**6, target_dprl=None, n_distill_workers=1)
     submitted = []
-    submit, update = model._submit, model._learner_update
+    update = model.objective.update
 
-    def record(rollout):
+    def record(rollout):  # the runner sees the rollouts in the order they were produced
         submitted.append((rollout.observations[:-1].clone(), rollout.episode_starts[:-1].clone()))
-        submit(rollout)
 
-    def slow_update(batch):
+    def slow_update(*args):
         threading.Event().wait(0.02)  # the queue fills while the learner works
-        update(batch)
+        update(*args)
 
-    model._submit, model._learner_loop._update = record, slow_update
+    model.runner.sinks.append(record)
+    model.objective.update = slow_update
     model.learn(320)
     model.learn(320, reset_num_timesteps=False)
-    trained = model._learner_loop.work.total_items + sum(
-        b.n_steps * b.n_trajectories for b in model._learner_loop._accumulator.pending()
-    )
-    assert trained == model.num_timesteps == 640
+    # a rollout of the 4 envs is one batch of 4: nothing waits for a fuller batch
+    assert model.distillation.pacer.learned == model.num_timesteps == 640
     state = model.target_policy.initial_state(4)
     with th.no_grad():
         for obs, starts in submitted:
@@ -271,7 +268,7 @@ def test_ald_learn_takes_sb3_positional_arguments(tmp_path):
 
 def test_close_stops_the_distill_threads():
     model = make_ald()
-    model._start_workers()
+    model.distillation.start()
     assert any(t.name.startswith("sb3-ald-distill") for t in worker_threads())
     model.close()
     assert worker_threads() == []
@@ -280,7 +277,7 @@ def test_close_stops_the_distill_threads():
 def test_a_ctrl_c_while_close_waits_for_a_distill_thread_still_stops_every_thread():
     """A second Ctrl-C during cleanup once left the threads running and the process aborted at exit."""
     model = make_ald()
-    model._start_workers()
+    model.distillation.start()
     distill = next(t for t in worker_threads() if t.name.startswith("sb3-ald-distill"))
     join, calls = distill.join, []
 

@@ -6,7 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import ACTION_KINDS, OBSERVATION_KINDS, SPACES_ID, SpacesEnv, action_space, observation_space
+from helpers import (
+    ACTION_KINDS,
+    OBSERVATION_KINDS,
+    SPACES_ID,
+    SpacesEnv,
+    action_space,
+    observation_space,
+    rollouts,
+)
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -87,8 +95,7 @@ def test_actor_processes_carry_every_space(obs, act):
 
 def test_dict_observations_travel_as_dicts_of_arrays():
     model = make("ald", vec_env("dict", "discrete"))
-    _, callback = model._setup_learn(1000, None, True, "run", False)
-    rollout = model.collect_rollouts(model.env, callback, model.n_steps)
+    (rollout,) = rollouts(model)
     assert isinstance(rollout, TrajectoryBatch)
     assert set(rollout.observations) == {"image", "cue", "vec"}
     assert rollout.observations["image"].shape == (7, 2, 3, 36, 36)  # transposed by SB3, steps T + 1
@@ -190,8 +197,7 @@ def test_a_tuple_observation_space_trains_once_flattened_as_the_error_says():
 def test_box_actions_are_clipped_when_stepping_and_stored_unclipped():
     env = vec_env("box", "box")
     model = make("vmpo", env, policy_kwargs={"lstm_hidden_size": 8, "log_std_init": 2.0})
-    _, callback = model._setup_learn(1000, None, True, "run", False)
-    rollout = model.collect_rollouts(model.env, callback, model.n_steps)  # SpacesEnv asserts the bounds
+    (rollout,) = rollouts(model)  # SpacesEnv asserts the bounds
     assert rollout.actions.abs().max() > 1.0  # std e^2: the stored actions leave the bounds
 
 
@@ -220,8 +226,7 @@ def test_gaussian_policies_get_the_decoupled_trust_region():
     model = make("vmpo", vec_env("box", "box"), async_learner=False, eps_alpha_mean=0.02, eps_alpha_cov=1e-4)
     assert model.duals.alpha.shape == (2,)  # one multiplier for the mean, one for the covariance
     assert model.objective.trust_region_eps == (0.02, 1e-4)
-    _, callback = model._setup_learn(1000, None, True, "run", False)
-    rollout = model.runner.prepare(model.collect_rollouts(model.env, callback, model.n_steps))
+    rollout = model.runner.prepare(rollouts(model)[0])
     stats = model.objective.loss(rollout)[2]
     assert {"train/kl_mean", "train/kl_cov", "train/alpha_mean", "train/alpha_cov"} <= set(stats)
     # the Gaussian's std, as SB3's PPO logs it (log_std_init 0: std 1 before any update)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import Interrupt, TupleActions, worker_threads
+from helpers import Interrupt, TupleActions, rollouts, worker_threads
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -58,8 +58,7 @@ def test_learn_returns_self_and_updates_the_model(policy, async_learner):
 
 def test_n_epochs_takes_that_many_steps_on_each_batch_and_popart_sees_it_once():
     one, three = make_model(async_learner=False), make_model(async_learner=False, n_epochs=3)
-    _, callback = one._setup_learn(1000, None, True, "run", False)
-    rollout = one.runner.prepare(one.collect_rollouts(one.env, callback, one.n_steps))
+    rollout = one.runner.prepare(rollouts(one)[0])
     one.objective.update(rollout, 1e-4)
     three.objective.update(rollout, 1e-4)
     assert (one.n_updates, three.n_updates) == (1, 3)
@@ -73,8 +72,7 @@ def test_importance_weighted_e_step_reweights_only_where_the_target_differs_from
         make_model(async_learner=False),
         make_model(async_learner=False, estep_importance_weights=True),
     )
-    _, callback = plain._setup_learn(1000, None, True, "run", False)
-    rollout = plain.runner.prepare(plain.collect_rollouts(plain.env, callback, plain.n_steps))
+    rollout = plain.runner.prepare(rollouts(plain)[0])
     # the acting copy is the target network (its runner pass agrees up to float rounding)
     th.testing.assert_close(rollout.target_logits, rollout.behaviour_logits)
     # on-policy the weights are all 1: the same E-step
@@ -308,10 +306,10 @@ def test_tuple_actions_are_refused_at_construction():
 def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
     model = make_model()
 
-    def broken(batch):
+    def broken(*args):
         raise FloatingPointError("boom")
 
-    model._learner_loop._update = broken
+    model.objective.update = broken
     with pytest.raises(LearnerError, match="boom"):
         model.learn(10_000)
     assert worker_threads() == []
