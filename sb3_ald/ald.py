@@ -13,14 +13,14 @@ parameters. ``predict`` runs the actor: it is the model to deploy.
 from __future__ import annotations
 
 import inspect
-from typing import Any, ClassVar, TypeVar
+import sys
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_ald.actor_runtimes import RuntimeFactory
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import HogwildAdam
@@ -33,15 +33,22 @@ from sb3_ald.policies import (
     LstmPolicy,
     RecurrentSequencePolicy,
 )
-from sb3_ald.vmpo import VMPO
+from sb3_ald.vmpo import VMPO, VMPOArguments
 
-SelfALD = TypeVar("SelfALD", bound="ALD")
+if sys.version_info >= (3, 11):
+    from typing import Unpack
+else:  # typing_extensions comes with torch
+    from typing_extensions import Unpack
+
+_NOT_PASSED = ("self", "policy", "env", "_init_setup_model")  # VMPO's parameters ALD has its own of
+_VMPO_DEFAULTS = {name: p.default for name, p in inspect.signature(VMPO.__init__).parameters.items()}
 
 
 
 class ALD(VMPO):
-    """Actor-Learner Distillation over SB3's on-policy loop; the arguments from ``learning_rate`` on are
-    :class:`~sb3_ald.vmpo.VMPO`'s, documented there, with the same defaults.
+    """Actor-Learner Distillation over SB3's on-policy loop. Beside its own arguments it takes every one
+    of :class:`~sb3_ald.vmpo.VMPO`'s (``learning_rate``, ``n_steps``, ...: the keys of
+    :class:`~sb3_ald.vmpo.VMPOArguments`) as keywords, documented there, with the same defaults.
 
     :param policy: the actor ("LstmPolicy" by default in the paper; any recurrent policy alias or class).
     :param learner_policy: the learner ("GTrXLPolicy").
@@ -89,43 +96,11 @@ class ALD(VMPO):
         learner_kl_coef: float = 1.0,
         target_dprl: float | None = 10.0,
         distill_learning_rate: float | None = None,
-        learning_rate: float | Schedule = 1e-4,
-        n_steps: int = 20,
-        batch_size: int = 64,
-        gamma: float = 0.99,
-        n_envs: int | None = None,
-        vec_env_cls: type[VecEnv] | None = None,
-        target_update_interval: int = 10,
-        n_epochs: int = 1,
-        use_vtrace: bool = True,
-        vtrace_lambda: float = 1.0,
-        estep_importance_weights: bool = False,
-        dual_learning_rate: float | None = None,
-        initial_eta: float = 1.0,
-        initial_alpha: float = 1.0,
-        eps_eta: float = 0.1,
-        eps_alpha: float = 0.004,
-        eps_alpha_mean: float = 0.01,
-        eps_alpha_cov: float = 5e-5,
-        top_fraction: float = 0.5,
-        vf_coef: float = 0.5,
-        ent_coef: float = 0.0,
-        max_grad_norm: float | None = None,
-        async_learner: bool = True,
-        queue_size: int = 4,
-        actors: str = "vecenv",
-        max_actor_restarts: int = 10,
-        actor_runtime: str | RuntimeFactory = "auto",
-        actor_latency_budget_us: float | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **vmpo_arguments: Unpack[VMPOArguments],
     ) -> None:
         self.learner_policy_class = _learner_class(learner_policy, self.policy_aliases)
+        batch_size = vmpo_arguments.get("batch_size", _VMPO_DEFAULTS["batch_size"])
         check_int("batch_size", batch_size, 1)  # before the defaults derived from it
         replay_size = 50 * batch_size if replay_size is None else replay_size
         distill_batch_size = batch_size if distill_batch_size is None else distill_batch_size
@@ -151,45 +126,7 @@ class ALD(VMPO):
         self.learner_kl_coef = learner_kl_coef
         self.target_dprl = target_dprl
         self.distill_learning_rate = distill_learning_rate
-        super().__init__(
-            policy,
-            env,
-            learning_rate=learning_rate,
-            n_steps=n_steps,
-            batch_size=batch_size,
-            gamma=gamma,
-            n_envs=n_envs,
-            vec_env_cls=vec_env_cls,
-            target_update_interval=target_update_interval,
-            n_epochs=n_epochs,
-            use_vtrace=use_vtrace,
-            vtrace_lambda=vtrace_lambda,
-            estep_importance_weights=estep_importance_weights,
-            dual_learning_rate=dual_learning_rate,
-            initial_eta=initial_eta,
-            initial_alpha=initial_alpha,
-            eps_eta=eps_eta,
-            eps_alpha=eps_alpha,
-            eps_alpha_mean=eps_alpha_mean,
-            eps_alpha_cov=eps_alpha_cov,
-            top_fraction=top_fraction,
-            vf_coef=vf_coef,
-            ent_coef=ent_coef,
-            max_grad_norm=max_grad_norm,
-            async_learner=async_learner,
-            queue_size=queue_size,
-            actors=actors,
-            max_actor_restarts=max_actor_restarts,
-            actor_runtime=actor_runtime,
-            actor_latency_budget_us=actor_latency_budget_us,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(policy, env, _init_setup_model=_init_setup_model, **vmpo_arguments)
 
     # ------------------------------------------------------------------ setup, save, load
     def _setup_model(self) -> None:
@@ -238,6 +175,20 @@ class ALD(VMPO):
         default = inspect.signature(self.policy_class.__init__).parameters.get("features_extractor_class")
         return None if default is None or default.default is inspect.Parameter.empty else default.default
 
+
+
+def _full_signature(init: Callable[..., None]) -> inspect.Signature:
+    """ALD's own parameters, then VMPO's (keyword-only), as ``inspect`` and Sphinx show the constructor;
+    IDEs read VMPO's from ``Unpack[VMPOArguments]``."""
+    own = inspect.signature(init).parameters
+    mine = [p for name, p in own.items() if p.kind is not p.VAR_KEYWORD and name != "_init_setup_model"]
+    vmpo = inspect.signature(VMPO.__init__).parameters
+    theirs = [p.replace(kind=p.KEYWORD_ONLY) for name, p in vmpo.items() if name not in _NOT_PASSED]
+    setup = own["_init_setup_model"].replace(kind=inspect.Parameter.KEYWORD_ONLY)
+    return inspect.Signature([*mine, *theirs, setup], return_annotation=None)
+
+
+ALD.__init__.__signature__ = _full_signature(ALD.__init__)  # type: ignore[attr-defined]
 
 
 def actor_kl_term(learner: RecurrentSequencePolicy, coef: float) -> LossTerm:

@@ -16,7 +16,7 @@ per env step.
 from __future__ import annotations
 
 import os
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypedDict, TypeVar
 
 import gymnasium as gym
 import torch as th
@@ -49,6 +49,45 @@ SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
 
 _ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
+
+
+class VMPOArguments(TypedDict, total=False):
+    """VMPO's arguments after ``policy`` and ``env`` (documented on :class:`VMPO`), which ALD takes too."""
+
+    learning_rate: float | Schedule
+    n_steps: int
+    batch_size: int
+    gamma: float
+    n_envs: int | None
+    vec_env_cls: type[VecEnv] | None
+    target_update_interval: int
+    n_epochs: int
+    use_vtrace: bool
+    vtrace_lambda: float
+    estep_importance_weights: bool
+    dual_learning_rate: float | None
+    initial_eta: float
+    initial_alpha: float
+    eps_eta: float
+    eps_alpha: float
+    eps_alpha_mean: float
+    eps_alpha_cov: float
+    top_fraction: float
+    vf_coef: float
+    ent_coef: float
+    max_grad_norm: float | None
+    async_learner: bool
+    queue_size: int
+    actors: str
+    max_actor_restarts: int
+    actor_runtime: str | RuntimeFactory
+    actor_latency_budget_us: float | None
+    stats_window_size: int
+    tensorboard_log: str | None
+    policy_kwargs: dict[str, Any] | None
+    verbose: int
+    seed: int | None
+    device: th.device | str
 
 
 def default_n_envs() -> int:

@@ -34,6 +34,19 @@ def test_every_argument_is_in_the_signature_and_the_docstring(algo):
             assert f":param {name}:" in documented, name
 
 
+def test_vmpo_arguments_are_vmpos_keyword_arguments_with_their_types():
+    """ALD declares VMPO's arguments once, as a TypedDict that IDEs read through Unpack; it is VMPO's list."""
+    from typing import get_type_hints
+
+    from sb3_ald.vmpo import VMPOArguments
+
+    vmpo = inspect.signature(VMPO.__init__).parameters
+    own = {name for name in vmpo if name not in ("self", "policy", "env", "_init_setup_model")}
+    assert set(VMPOArguments.__annotations__) == own
+    hints = get_type_hints(VMPO.__init__)
+    assert get_type_hints(VMPOArguments) == {name: hints[name] for name in own}
+
+
 def test_ald_takes_every_vmpo_argument_with_the_same_default():
     ald, vmpo = inspect.signature(ALD.__init__).parameters, inspect.signature(VMPO.__init__).parameters
     for name, parameter in vmpo.items():
