@@ -68,6 +68,7 @@ class Distillation:
         learning, or no workers).
     :param paced: the learner loop's account of its time in ``after_update``, logged as its paced share.
     :param learning_rate: the distill rate now.
+
     The other parameters are ALD's, documented there.
     """
 

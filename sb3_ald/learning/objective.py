@@ -63,6 +63,7 @@ class VMPOObjective:
     :param after_step: called after each applied step, outside the lock.
     :param lock: held while the parameters change (saves and snapshots take it too).
     :param learning_rate: the duals' optimizer's rate until the first step sets it.
+
     The other parameters are VMPO's, documented there.
     """
 
