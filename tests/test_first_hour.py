@@ -162,3 +162,15 @@ def test_the_zoo_commands_without_rl_zoo3_name_the_extra(command):
     assert done.returncode == 1
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith("ImportError") and "pip install 'sb3-ald[zoo]'" in last, done.stderr[-2000:]
+
+
+def test_the_main_jobs_default_output_folder_is_ignored_by_git():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    done = subprocess.run(
+        ["git", "check-ignore", "-q", "ald_run/ald_IMaze-9-v0.zip"], cwd=root, capture_output=True, timeout=60
+    )
+    assert done.returncode == 0, "python -m sb3_ald writes ald_run/ by default; .gitignore must hold it"
