@@ -10,6 +10,7 @@ load and act with as they did); ``python tests/golden.py --check`` and tests/tes
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -22,9 +23,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_ald  # noqa: F401  (registers IMaze-9-v0)
 from sb3_ald import ALD, VMPO
+from sb3_ald.paper_envs import machine
 
 DATA = Path(__file__).resolve().parent / "data"
 GOLDEN = DATA / "golden.pt"
+RECORDED_ON = DATA / "golden.json"  # the machine and torch that recorded it: bit for bit holds only there
 SAVED = {"ald": DATA / "ald_2026-12-21.zip", "vmpo-lstm": DATA / "vmpo_2026-12-21.zip"}  # saved by that main
 SMALL_GTRXL = {"d_model": 32, "n_layers": 1, "n_heads": 2, "head_dim": 16, "mem_len": 16}
 COMMON = {"n_steps": 8, "batch_size": 4, "n_epochs": 2, "learning_rate": 1e-3, "seed": 0}
@@ -81,6 +84,11 @@ def fixed_stretch_actions(model: VMPO) -> np.ndarray:
     return np.concatenate(actions)
 
 
+def recording_machine() -> dict[str, str]:
+    """What decides the last bits of a float result: the CPU (its kernels) and torch's version."""
+    return {"machine": machine(), "torch": th.__version__}
+
+
 def max_difference(got: Any, want: Any, where: str = "") -> tuple[float, str]:
     """The largest absolute difference between two nests of tensors, arrays and numbers, and where."""
     if isinstance(want, dict):
@@ -105,4 +113,5 @@ if __name__ == "__main__":
     else:
         DATA.mkdir(exist_ok=True)
         th.save({name: run(name, SAVED.get(name)) for name in RUNS}, GOLDEN)
+        RECORDED_ON.write_text(json.dumps(recording_machine(), indent=1) + "\n")
         print(f"recorded {GOLDEN} ({GOLDEN.stat().st_size:,} bytes)")

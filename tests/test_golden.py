@@ -2,15 +2,32 @@
 duals) and actions after a few synchronous updates (tests/golden.py, recorded on main of 2026-12-21), and
 models saved then load and act as they did."""
 
+import json
+
 import numpy as np
 import pytest
 import torch as th
-from golden import GOLDEN, RUNS, SAVED, fixed_stretch_actions, max_difference, run
+from golden import (
+    COMMON,
+    GOLDEN,
+    RECORDED_ON,
+    ROLLOUTS,
+    RUNS,
+    SAVED,
+    fixed_stretch_actions,
+    max_difference,
+    recording_machine,
+    run,
+)
 
 from sb3_ald import ALD, VMPO
 
-# Recorded and checked bit for bit on one machine; another CPU's kernels may round differently.
-TOLERANCE = 1e-5
+# Bit for bit on the machine and torch that recorded them (golden.json). Elsewhere a CPU's kernels sum in
+# another order, and Adam can turn a near-zero gradient's rounding into a step of either sign: up to 2 lr per
+# update (running here with 2 torch threads instead of 1 moved a parameter by 2.3e-4). On another machine
+# the check is that bound; re-record there (python tests/golden.py) before changing the learner side.
+SAME_MACHINE = json.loads(RECORDED_ON.read_text()) == recording_machine()
+TOLERANCE = 1e-5 if SAME_MACHINE else 2 * COMMON["learning_rate"] * ROLLOUTS * COMMON["n_epochs"]
 
 
 @pytest.fixture(scope="module")
