@@ -5,7 +5,8 @@
 ``n_steps`` and hands the trajectory batch to the learner, by default a thread fed through a
 bounded queue so acting and learning overlap. The acting copy is V-MPO's target network: it is
 refreshed from the online model every ``target_update_interval`` updates, by swapping in a whole
-state dict between two rollouts. ALD subclasses this class and reuses its loop.
+state dict between two rollouts. The loop is the SB3 shell's (:mod:`sb3_ald.algorithm`); ALD
+subclasses this class and adds its learner and distillation to it.
 
 With ``actors="processes"`` or ``"ray"`` an actor pool produces the trajectories instead: one actor
 process per env, each at batch 1 with its own copy of the acting model (the paper's setup), and
@@ -419,6 +420,7 @@ class VMPO(LearnerAlgorithm):
         )
         self.duals, self.dual_optimizer = objective.duals, objective.dual_optimizer
         return objective
+
 
 def _make_envs(env_id: str, n_envs: int, seed: int | None, vec_env_cls: type[VecEnv] | None) -> VecEnv:
     """``n_envs`` envs of an id, in SubprocVecEnv workers forked from the preloaded server by default."""
