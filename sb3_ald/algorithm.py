@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ald.actor import ActorSpec, Trajectory
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.channel import ParameterChannel
+from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distillation import Part
 from sb3_ald.distributions import make_distribution
 from sb3_ald.learner import LearnerLoop
@@ -467,7 +467,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
 
     def _snapshot(self, model: RecurrentSequencePolicy) -> dict[str, th.Tensor]:
         with self._params_lock:
-            return {k: v.detach().clone() for k, v in model.state_dict().items()}
+            return snapshot(model)
 
     def _publish_target(self) -> None:
         """Copy the online model into the target network; without a separate learner the acting copy is
@@ -476,12 +476,12 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self.target_policy.load_state_dict(self._snapshot(self.learner))
             return
 
-        def snapshot() -> dict[str, th.Tensor]:
+        def refreshed_target() -> dict[str, th.Tensor]:
             params = self._snapshot(self.learner_model)
             self.target_policy.load_state_dict(params)
             return params
 
-        self.channel.publish(snapshot)
+        self.channel.publish(refreshed_target)
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:

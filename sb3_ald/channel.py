@@ -16,6 +16,11 @@ from torch import nn
 Published = tuple[int, dict[str, th.Tensor]]  # (version, whole state dict)
 
 
+def snapshot(model: nn.Module) -> dict[str, th.Tensor]:
+    """A copy of the model's whole state dict, detached: what a publish hands over."""
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
 class ParameterChannel:
     """The newest published parameters; versions are unique and increasing, whichever threads publish."""
 

@@ -18,7 +18,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
-from sb3_ald.channel import ParameterChannel
+from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distill import Distiller, HogwildAdam
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import Throughput
@@ -123,13 +123,13 @@ class Distillation:
         statistics: its value layer is rescaled so that its predicted returns are kept, and distillation
         normalises the replay's targets with them."""
 
-        def snapshot() -> dict[str, th.Tensor]:
+        def rescaled_actor() -> dict[str, th.Tensor]:
             with self.lock.exclusive(), self.params_lock:
                 learner = self.learner.value_net
                 self.actor.value_net.set_statistics(learner.mu, learner.nu, learner.count)
-                return {k: v.detach().clone() for k, v in self.actor.state_dict().items()}
+                return snapshot(self.actor)
 
-        return self.channel.publish(snapshot)
+        return self.channel.publish(rescaled_actor)
 
     def _after_step(self, count: int) -> None:
         if count % self.actor_update_interval == 0:
