@@ -322,7 +322,7 @@ def run(
         writer = csv.writer(f)
         writer.writerow(["env_steps", "wall_s", "return", "success"])
         writer.writerows(curve.rows)
-    acting, learner = model._acting_time, model._learner_loop
+    acting, learner = model.acting.time, model.learner_loop
     result = {
         "algo": stem,  # the run's name (a method's, or an ablation setting's)
         "method": algo,

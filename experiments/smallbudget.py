@@ -103,23 +103,11 @@ def run(
     kwargs = linear_schedules(kwargs)  # rl-zoo3's "lin_<start>": linear decay to 0
     policy = kwargs.pop("policy", "LstmPolicy")  # VMPO with "GTrXLPolicy": the ALD learner on its own
     model = cls(policy, env, seed=seed, async_learner=False, **kwargs)
-    history: list[dict[str, float]] = []
-    record = model.objective.stats.record
-
-    def keep(stats: dict[str, float]) -> None:
-        history.append(dict(stats))
-        record(stats)
-
-    model.objective.stats.record = keep  # type: ignore[method-assign]
+    history: list[dict[str, float]] = []  # every update's stats, not only the logged means
+    model.objective.stats.listeners.append(lambda stats: history.append(dict(stats)))
     if algo == "ald":
-        distill_record = model.distillation.distiller.stats.record
         distill_history: list[dict[str, float]] = []
-
-        def keep_distill(stats: dict[str, float]) -> None:
-            distill_history.append(dict(stats))
-            distill_record(stats)
-
-        model.distillation.distiller.stats.record = keep_distill  # type: ignore[method-assign]
+        model.distillation.distiller.stats.listeners.append(lambda stats: distill_history.append(dict(stats)))
     began = time.perf_counter()
     model.learn(steps)
     seconds = time.perf_counter() - began

@@ -151,7 +151,7 @@ class ALD(VMPO):
             actor_update_interval=self.actor_update_interval,
             target_dprl=self.target_dprl,
             inline=not self.async_learner or self.n_distill_workers == 0,
-            paced=self._learner_loop.paced,
+            paced=self.learner_loop.paced,
             learning_rate=self._distill_lr,
             seed=self.seed,
         )

@@ -24,25 +24,19 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ald.actor import ActorSpec, Trajectory
+from sb3_ald.acting import Acting, main_env, make_acting
+from sb3_ald.acting.pool import env_spec
+from sb3_ald.acting.vecenv import close_env
+from sb3_ald.actor import ActorSpec
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distillation import Part
 from sb3_ald.distributions import make_distribution
-from sb3_ald.learner import LearnerLoop
+from sb3_ald.learning.loop import LearnerLoop
 from sb3_ald.learning.objective import VMPOObjective
 from sb3_ald.learning.runner import Runner
-from sb3_ald.non_finite import NonFiniteWarning
-from sb3_ald.observations import (
-    check_observation_space,
-    index_obs,
-)
-from sb3_ald.policies import (
-    RecurrentSequencePolicy,
-)
-from sb3_ald.pool_acting import PoolActing, env_spec, pool_env
-from sb3_ald.stats import Throughput
-from sb3_ald.vecenv_acting import VecEnvActing, close_env
+from sb3_ald.observations import check_observation_space
+from sb3_ald.policies import RecurrentSequencePolicy
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="LearnerAlgorithm")
 
@@ -105,20 +99,26 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         )
         self._params_lock = threading.RLock()  # held while parameters change, and while saving them
         self.objective = self._make_objective()
-        self._learner_loop = LearnerLoop(
+        self.learner_loop = LearnerLoop(
             self.runner.prepare,
             self._learner_update,
             self.batch_size,
             self.queue_size,
             self._after_learner_update,
         )
-        self._acting_time = Throughput()
         self.channel = ParameterChannel()  # the acting copy's next parameters
-        self._non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or obs
         self._acting_version = 0
-        acting = VecEnvActing(self.acting_policy, self.device, self._acting_time, self._non_finite)
-        self.vecenv_acting = acting  # actors="vecenv"; a pool is made for each learn()
-        self._pool_acting: PoolActing | None = None  # acting through an actor pool, during learn()
+        self._fresh_memories = True  # the acting and runner memories start afresh at the next learn()
+        self.acting: Acting = make_acting(
+            self.actors,
+            self.acting_policy,
+            self.device,
+            self.channel,
+            self._check_workers,
+            self._actor_spec,
+            self.max_actor_restarts,
+            self.seed,
+        )
         self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
 
     @staticmethod
@@ -135,13 +135,11 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             "target_policy",
             "runner",
             "objective",
-            "_learner_loop",
-            "_acting_time",
+            "learner_loop",
             "_params_lock",
             "channel",
-            "vecenv_acting",
-            "_pool_acting",
-            "_non_finite",
+            "acting",
+            "_fresh_memories",
             "parts",
             "learner",
             *(name for name, value in vars(self).items() if any(value is part for part in self.parts)),
@@ -207,13 +205,14 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         state = th.load(_with_suffix(path), map_location=self.device, weights_only=False)
         with self._consistent():
             self._load_resume_state(state)
+        self._fresh_memories = False
 
     def _resume_state(self) -> dict[str, Any]:
         return {
             **{key: value for part in self.parts for key, value in part.state_dict().items()},
-            "learner": self._learner_loop.state_dict(),
+            **self.acting.state_dict(),
+            "learner": self.learner_loop.state_dict(),
             "runner_states": self.runner.state_dict(),
-            "acting_state": self.vecenv_acting.state,
             "acting_policy": self.acting_policy.state_dict(),
             "acting_version": self._acting_version,
             "published": self.channel.latest,
@@ -226,9 +225,9 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         }
 
     def _load_resume_state(self, state: dict[str, Any]) -> None:
-        self._learner_loop.load_state_dict(state["learner"])
+        self.learner_loop.load_state_dict(state["learner"])
         self.runner.load_state_dict(state["runner_states"])
-        self.vecenv_acting.state = state["acting_state"]
+        self.acting.load_state_dict(state)
         self.acting_policy.load_state_dict(state["acting_policy"])
         self._acting_version, self.channel.latest = state["acting_version"], state["published"]
         self.target_policy.load_state_dict(state["target_policy"])
@@ -240,10 +239,9 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         check_spaces(env, self)
-        if self.actors != "vecenv":
-            env, self.n_actors = pool_env(env, self.actors, self.n_actors, self.seed)
-        super().set_env(env, force_reset)
-        self.vecenv_acting.state = None
+        env, self.n_actors = main_env(self.actors, env, self.n_actors, self.seed)
+        super().set_env(env, force_reset)  # type: ignore[arg-type]
+        self._fresh_memories = True
 
     # ------------------------------------------------------------------ the loop
     def learn(
@@ -265,7 +263,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
         if log_interval is None:
-            n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors  # type: ignore[union-attr]
+            n_envs = self.acting.n_streams(self.env, self.n_actors)  # type: ignore[arg-type]
             log_interval = max(1, round(_LOG_EVERY_ENV_STEPS / (self.n_steps * n_envs)))
         callback.on_training_start(locals(), globals())
         assert self.env is not None
@@ -301,30 +299,34 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _setup_learn(
         self, total_timesteps: int, callback: MaybeCallback, *args: Any
     ) -> tuple[int, BaseCallback]:
-        if self.actors != "vecenv" and self.env is not None and self.env.num_envs > 1:
+        if self.env is not None and self.env.num_envs > 1:
             # load(path, env) hands a VecEnv to the constructor before it knows of the pool
-            self.env, self.n_actors = pool_env(self.env, self.actors, self.n_actors, self.seed)
-            self.n_envs = 1
+            env, self.n_actors = main_env(self.actors, self.env, self.n_actors, self.seed)
+            self.env = env  # type: ignore[assignment]
+            self.n_envs = self.env.num_envs
         result = super()._setup_learn(total_timesteps, callback, *args)
-        n_envs = self.env.num_envs if self.actors == "vecenv" else self.n_actors
-        if self.vecenv_acting.state is None or self.runner.n_envs != n_envs:
-            self.vecenv_acting.reset(n_envs)
-            self.runner.reset(n_envs)
+        assert self.env is not None
+        n_streams = self.acting.n_streams(self.env, self.n_actors)
+        if self._fresh_memories or self.runner.n_envs != n_streams:
+            self.acting.reset(n_streams)
+            self.runner.reset(n_streams)
+            self._fresh_memories = False
         return result
 
     def _start_workers(self) -> None:
         for part in self.parts:
             part.start()
         if self.async_learner:
-            self._learner_loop.start()
-        if self.actors != "vecenv":
-            self._start_actors()
+            self.learner_loop.start()
+        assert self.env is not None
+        self._refresh_acting_policy()
+        self.acting.start(self.env, self.n_actors, (self._acting_version, self.acting_policy.state_dict()))
 
     def _finish_workers(self) -> None:
         """A ``learn()`` that ends normally trains on every rollout it counted before it returns."""
-        self._stop_actors()
+        self.acting.stop()
         if self.async_learner:
-            self._learner_loop.drain()
+            self.learner_loop.drain()
 
     def _stop_workers(self) -> None:
         try:
@@ -332,13 +334,13 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
                 part.stop()
         finally:  # a Ctrl-C while waiting for a part's thread still stops the actors and the learner
             try:
-                self._stop_actors()
+                self.acting.stop()
             finally:
-                self._learner_loop.stop()
+                self.learner_loop.stop()
 
     def _check_workers(self) -> None:
         """Re-raise what failed in a worker thread."""
-        self._learner_loop.check()
+        self.learner_loop.check()
         for part in self.parts:
             part.check()
 
@@ -346,9 +348,9 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         for part in self.parts:
             part.check()
         if self.async_learner:
-            self._learner_loop.put(rollout)
+            self.learner_loop.put(rollout)
         else:
-            self._learner_loop.feed(rollout)
+            self.learner_loop.feed(rollout)
 
     def close(self) -> None:
         """Stop the worker threads and any actors, and close the envs (and their subprocesses)."""
@@ -364,20 +366,15 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def collect_rollouts(  # type: ignore[override]
         self, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
     ) -> TrajectoryBatch | None:
-        """Step the envs with the acting copy for ``n_rollout_steps``; None if a callback stopped training.
-
-        With an actor pool, gather the next trajectories from the actors instead.
-        """
-        if self._pool_acting is not None:
-            return self._collect_from_actors(self._pool_acting, callback)
+        """The acting source's next batch, with the newest published parameters in the acting copy;
+        None if a callback stopped training. ``env`` is ``self.env``, as SB3 passes it."""
         self._refresh_acting_policy()
-        return self.vecenv_acting.collect(self, env, callback, n_rollout_steps)
+        return self.acting.collect(self, callback, n_rollout_steps)
 
-    def _start_actors(self) -> None:
-        """Start an actor pool for this ``learn()`` with the newest acting parameters."""
-        assert self.env is not None
-        spec = ActorSpec(
-            env_spec(self.env, self.actors),
+    def _actor_spec(self, env: VecEnv) -> ActorSpec:
+        """What each actor of a pool is made of, for the main env ``env``."""
+        return ActorSpec(
+            env_spec(env, self.actors),
             self.policy_class,  # type: ignore[arg-type]
             self.policy_kwargs,
             self.observation_space,
@@ -385,51 +382,6 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self.n_steps,
             self.actor_runtime,
         )
-        acting = PoolActing(spec, self.actors, self.n_actors, self.max_actor_restarts, self.seed, self.device)
-        self._pool_acting = acting
-        self._refresh_acting_policy()
-        acting.start((self._acting_version, self.acting_policy.state_dict()))
-
-    def _stop_actors(self) -> None:
-        acting, self._pool_acting = self._pool_acting, None
-        if acting is not None:
-            acting.stop()
-
-    def _collect_from_actors(self, acting: PoolActing, callback: BaseCallback) -> TrajectoryBatch | None:
-        """The pool's next batch, its env steps counted by the callbacks; None if one stopped training."""
-        callback.on_rollout_start()
-        batch = acting.collect(
-            lambda: self.channel.latest,
-            lambda trajectory: self._on_trajectory(trajectory, callback),
-            self._check_workers,
-        )
-        if batch is not None:
-            callback.on_rollout_end()
-        return batch
-
-    def _on_trajectory(self, trajectory: Trajectory, callback: BaseCallback) -> bool:
-        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
-        self._acting_time.add(trajectory.cpu_seconds, trajectory.n_steps)
-        new_obs, actor = index_obs(trajectory.observations, slice(1, None)), f"actor {trajectory.actor_id}"
-        self._non_finite.check(trajectory.rewards, new_obs, self.num_timesteps, actor)
-        dones = trajectory.dones
-        for t in range(trajectory.n_steps):
-            self.num_timesteps += 1
-            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
-            callback.update_locals(
-                {
-                    "infos": infos,
-                    "dones": step_dones,
-                    "rewards": trajectory.rewards[t : t + 1],
-                    "actions": trajectory.actions[t : t + 1],
-                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
-                    "actor_id": trajectory.actor_id,
-                }
-            )
-            if not callback.on_step():
-                return False
-            self._update_info_buffer(infos, step_dones)
-        return True
 
     # ------------------------------------------------------------------ learning (learner thread)
     @property
@@ -487,18 +439,9 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def dump_logs(self, iteration: int = 0) -> None:
         for key, value in self.objective.stats.pop().items():
             self.logger.record(key, value)
-        actor_sps, _, _ = self._acting_time.pop()
-        _, learner_sps, _ = self._learner_loop.work.pop()
-        _, _, learner_starved = self._learner_loop.starved.pop()
-        if (acting := self._pool_acting) is not None:
-            # the paper's actor SPS: env steps per CPU second of one actor process, and their sum
-            actor_sps, actor_sps_sum = acting.rates.pop()
-            self.logger.record("time/actor_sps_sum", actor_sps_sum)
-            self.logger.record("actors/restarts", acting.pool.restarts)
-            self.logger.record("actors/lost_steps", acting.pool.lost_steps)
-            for key, value in acting.stats.pop().items():
-                self.logger.record(key, value)
-        self.logger.record("time/actor_sps", actor_sps)
+        _, learner_sps, _ = self.learner_loop.work.pop()
+        _, _, learner_starved = self.learner_loop.starved.pop()
+        self.acting.record(self.logger)
         self.logger.record("time/learner_sps", learner_sps)
         self.logger.record("time/learner_idle", learner_starved)  # waiting for data, as the paper counts it
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

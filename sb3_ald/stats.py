@@ -5,17 +5,25 @@ from __future__ import annotations
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 
 
 class MetricMeans:
-    """Means of scalar metrics recorded since the last `pop`; SB3's logger is not thread-safe."""
+    """Means of scalar metrics recorded since the last `pop`; SB3's logger is not thread-safe.
+
+    Each recorded dict is also handed to every function in ``listeners`` (in the recording thread), for
+    those who want every update's values and not only the means between two log dumps.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._sums: dict[str, float] = defaultdict(float)
         self._counts: dict[str, int] = defaultdict(int)
+        self.listeners: list[Callable[[dict[str, float]], None]] = []
 
     def record(self, values: dict[str, float]) -> None:
+        for listener in self.listeners:
+            listener(values)
         with self._lock:
             for key, value in values.items():
                 self._sums[key] += float(value)

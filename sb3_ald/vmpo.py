@@ -27,6 +27,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
+from sb3_ald.acting import main_env
+from sb3_ald.acting.vecenv import close_env
 from sb3_ald.actor_pool import ACTOR_KINDS, preloaded_start_method
 from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_runtime
 from sb3_ald.algorithm import LearnerAlgorithm, check_spaces
@@ -39,12 +41,10 @@ from sb3_ald.policies import (
     LstmPolicy,
     RecurrentSequencePolicy,
 )
-from sb3_ald.pool_acting import pool_env
 from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wrapper_class
 from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.registry import register_envs
-from sb3_ald.vecenv_acting import close_env
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
@@ -277,7 +277,7 @@ class VMPO(LearnerAlgorithm):
             if vec_env_cls is not None:
                 raise ValueError(f"vec_env_cls applies to actors='vecenv' only, got actors={actors!r}")
             if env is not None:
-                env, self.n_actors = pool_env(env, actors, n_envs, seed)
+                env, self.n_actors = main_env(actors, env, n_envs, seed)
         elif isinstance(env, str):
             env = built = _make_envs(env, n_envs, seed, vec_env_cls)
         try:

@@ -137,7 +137,7 @@ class Kill(BaseCallback):
 
     def _on_step(self) -> bool:
         if not self.killed and self.num_timesteps > self.after:
-            os.kill(self.model._pool_acting.pool.pids[0], signal.SIGKILL)
+            os.kill(self.model.acting.pool.pids[0], signal.SIGKILL)
             self.killed = True
         return True
 
@@ -372,7 +372,7 @@ class SentVersions(BaseCallback):
         self.versions: list[int] = []
 
     def _on_step(self) -> bool:
-        self.versions.append(self.model._pool_acting.version)
+        self.versions.append(self.model.acting.version)
         return True
 
 
@@ -516,7 +516,7 @@ class KillRayActor(BaseCallback):
         if self.handles is None and self.num_timesteps > self.after:
             import ray
 
-            self.handles = self.model._pool_acting.pool.handles
+            self.handles = self.model.acting.pool.handles
             ray.kill(self.handles[0])
         return True
 

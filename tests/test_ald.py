@@ -412,3 +412,16 @@ def test_ald_learns_to_recall_with_the_actor_distilled_from_the_learner():
     eval_env = make_vec_env(RecallEnv, n_envs=8, seed=1, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})
     actor_return, _ = evaluate_policy(model, eval_env, n_eval_episodes=100)
     assert actor_return >= 0.9  # the deployed actor, trained by distillation only
+
+
+def test_alds_actor_starts_where_the_lstm_baseline_does_at_the_same_seed():
+    """ALD seeds once for its learner and once more for the actor, so that its actor's initial parameters
+    are VMPO-LSTM's at the same seed: the two start from the same LSTM, whatever the learner draws."""
+    from sb3_ald import VMPO
+
+    ald = make_ald(seed=3)
+    baseline = VMPO("LstmPolicy", vec_env(4), n_steps=8, batch_size=4, seed=3)
+    assert th.equal(params(ald.policy), params(baseline.policy))
+    assert isinstance(ald.policy.optimizer, HogwildAdam)  # the actor's optimizer is the distill workers'
+    ald.close()
+    baseline.close()

@@ -6,7 +6,7 @@ import time
 import torch as th
 
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.learner import LearnerLoop
+from sb3_ald.learning.loop import LearnerLoop
 
 DEADLINE_S = 10.0
 

@@ -16,7 +16,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import sb3_ald  # noqa: F401
-from sb3_ald.learner import LearnerError
+from sb3_ald.learning.loop import LearnerError
 from sb3_ald.vmpo import VMPO
 
 SMALL_GTRXL = dict(d_model=32, n_layers=1, n_heads=2, head_dim=16, mem_len=16)

@@ -60,9 +60,8 @@ class _Faults(BaseCallback):
 
     def _on_step(self) -> bool:
         now = time.monotonic()
-        acting = self.model._pool_acting
-        if acting is not None:
-            pool = acting.pool
+        pool = getattr(self.model.acting, "pool", None)  # an actor pool's, during learn()
+        if pool is not None:
             self.restarts, self.lost_steps = pool.restarts, pool.lost_steps
             if now >= self._next_kill and (pids := pool.pids):
                 try:

@@ -1,6 +1,6 @@
 """Batched acting: the acting copy steps a VecEnv for ``n_steps`` per env and returns one TrajectoryBatch.
 
-It is the acting source of ``actors="vecenv"``, beside the actor pool's (:mod:`sb3_ald.pool_acting`). It
+It is the acting source of ``actors="vecenv"``, beside the actor pool's (:mod:`sb3_ald.acting.pool`). It
 holds the acting copy's recurrent state from one rollout to the next; the envs' last observations, their
 episode starts and the env-step count stay on the algorithm, where SB3 keeps them and its callbacks read
 them.
@@ -14,10 +14,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.channel import Published
 from sb3_ald.distributions import env_actions
 from sb3_ald.non_finite import NonFiniteWarning
 from sb3_ald.observations import assign_obs, index_obs, obs_as_tensor, obs_zeros
@@ -32,29 +34,46 @@ class VecEnvActing:
 
     :param policy: the acting copy (its owner swaps in new parameters between rollouts).
     :param device: where the rollout's tensors go (the learner's device).
-    :param time: counts the acting time and env steps (``time/actor_sps``).
     :param non_finite: warns at the first NaN or inf reward or observation.
     """
 
     def __init__(
-        self,
-        policy: RecurrentSequencePolicy,
-        device: th.device,
-        time: Throughput,
-        non_finite: NonFiniteWarning,
+        self, policy: RecurrentSequencePolicy, device: th.device, non_finite: NonFiniteWarning
     ) -> None:
-        self.policy, self.device, self.time, self.non_finite = policy, device, time, non_finite
+        self.policy, self.device, self.non_finite = policy, device, non_finite
+        self.time = Throughput()  # acting time and env steps (``time/actor_sps``)
         self.state: Any = None  # the acting copy's recurrent state over the envs, carried across rollouts
 
-    def reset(self, n_envs: int) -> None:
+    def n_streams(self, env: VecEnv, n_actors: int) -> int:
+        """One stream per env."""
+        return env.num_envs
+
+    def reset(self, n_streams: int) -> None:
         """Start every env's memory afresh."""
-        self.state = self.policy.initial_acting_state(n_envs)
+        self.state = self.policy.initial_acting_state(n_streams)
+
+    def start(self, env: VecEnv, n_actors: int, published: Published) -> None:
+        """Nothing to start: the envs are the algorithm's, and the acting copy is refreshed before each
+        rollout."""
+
+    def stop(self) -> None:
+        """Nothing to stop: the envs outlive ``learn()`` (``close()`` closes them)."""
+
+    def record(self, logger: Logger) -> None:
+        logger.record("time/actor_sps", self.time.pop()[0])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"acting_state": self.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.state = state["acting_state"]
 
     def collect(
-        self, algo: OnPolicyAlgorithm, env: VecEnv, callback: BaseCallback, n_rollout_steps: int
+        self, algo: OnPolicyAlgorithm, callback: BaseCallback, n_steps: int
     ) -> TrajectoryBatch | None:
-        """Step the envs for ``n_rollout_steps``, firing the callbacks each step; None if one stopped
-        training."""
+        """Step the envs for ``n_steps``, firing the callbacks each step; None if one stopped training."""
+        env, n_rollout_steps = algo.env, n_steps
+        assert env is not None
         policy, device, n_envs = self.policy, self.device, env.num_envs
         dist, space = policy.action_dist, algo.observation_space
         observations = obs_zeros(space, (n_rollout_steps + 1, n_envs), device)

@@ -1,21 +1,23 @@
-"""Acting through an actor pool: VMPO's (and so ALD's) second producer of trajectory batches.
+"""Acting through an actor pool: the acting source of ``actors="processes"`` and ``"ray"``.
 
-VMPO acts in one of two ways: over a VecEnv in the main process (SB3's ``collect_rollouts``, which
-keeps SB3's acting state: ``_last_obs``, the callbacks' ``locals``), or through a :class:`PoolActing`
-made for one ``learn()``. It owns the pool and all of its state; the algorithm hands it the newest
-published parameters and a hook that counts each trajectory's env steps through SB3's callbacks.
-Both ways give the learner the same :class:`~sb3_ald.buffers.TrajectoryBatch`, so the learner,
-runner, replay and distill workers cannot tell who produced a batch.
+A :class:`PoolActing` starts a pool of actors with each ``learn()``, each actor at batch 1 with its own
+copy of the acting model (the paper's setup), and stops it at the end. It broadcasts the newest published
+parameters while it waits, and turns the whole trajectories that arrive into the same
+:class:`~sb3_ald.buffers.TrajectoryBatch` as batched acting, counting each env step through SB3's
+callbacks.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor, VecTransposeImage
@@ -23,76 +25,95 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 from sb3_ald.actor import ActorSpec, Trajectory, trajectory_batch
 from sb3_ald.actor_pool import ActorPool, ProcessActorPool
 from sb3_ald.buffers import TrajectoryBatch
-from sb3_ald.channel import Published
+from sb3_ald.channel import ParameterChannel, Published
+from sb3_ald.non_finite import NonFiniteWarning
+from sb3_ald.observations import index_obs
 from sb3_ald.ray_pool import RayActorPool
-from sb3_ald.stats import ActorRates, MetricMeans
+from sb3_ald.stats import ActorRates, MetricMeans, Throughput
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 _POLL_S = 0.05
 
 
-
 class PoolActing:
-    """An actor pool, started with the acting parameters, that yields batches of whole trajectories.
+    """An actor pool for each ``learn()``, started with the acting parameters, that yields batches of
+    whole trajectories.
 
-    :param spec: what each actor is made from (env spec, policy, rollout length, runtime).
     :param actors: ``"processes"`` or ``"ray"``.
-    :param n_actors: actors in the pool; a batch holds at most one trajectory of each.
+    :param device: where batches are put for the learner.
+    :param non_finite: warns at the first NaN or inf reward or observation.
+    :param channel: the newest acting parameters, broadcast to the actors while waiting for trajectories.
+    :param check: re-raises what failed in the learner's threads, called while waiting.
+    :param spec: what each actor is made from (env spec, policy, rollout length, runtime), for a main env.
     :param max_restarts: replacements of dead actors allowed before the pool raises.
     :param seed: the pool's seed (each actor's env and sampling derive from it).
-    :param device: where batches are put for the learner.
     """
 
     def __init__(
         self,
-        spec: ActorSpec,
         actors: str,
-        n_actors: int,
+        device: th.device,
+        non_finite: NonFiniteWarning,
+        channel: ParameterChannel,
+        check: Callable[[], None],
+        spec: Callable[[VecEnv], ActorSpec],
         max_restarts: int,
         seed: int | None,
-        device: th.device,
     ) -> None:
-        pool_class = ProcessActorPool if actors == "processes" else RayActorPool
-        self.pool: ActorPool = pool_class(spec, n_actors, max_restarts, seed)
-        self.n_actors = n_actors
-        self.device = device
+        self.actors, self.device, self.non_finite = actors, device, non_finite
+        self.channel, self.check, self.spec = channel, check, spec
+        self.max_restarts, self.seed = max_restarts, seed
+        self.pool: ActorPool | None = None  # during learn()
+        self.n_actors = 0
         self.version = 0  # of the parameters the actors were last sent
+        self.time = Throughput()  # actors' CPU seconds and env steps, over every actor
         self.rates = ActorRates()  # env steps per CPU second of each actor: the paper's actor SPS
         self.stats = MetricMeans()
         self._carry: Trajectory | None = None  # arrived, but its actor already is in the group
 
-    def start(self, published: Published) -> None:
-        """Start the actors with these parameters (CPU tensors travel to processes and Ray)."""
+    def n_streams(self, env: VecEnv, n_actors: int) -> int:
+        """One stream per actor."""
+        return n_actors
+
+    def reset(self, n_streams: int) -> None:
+        """Nothing to reset: each actor starts its own memory with its env."""
+
+    def start(self, env: VecEnv, n_actors: int, published: Published) -> None:
+        """Start ``n_actors`` actors with these parameters (CPU tensors travel to processes and Ray)."""
+        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
+        self.pool = pool_class(self.spec(env), n_actors, self.max_restarts, self.seed)
+        self.n_actors, self._carry = n_actors, None
         version, params = published
         self.pool.start({k: v.cpu() for k, v in params.items()}, version)
         self.version = version
 
     def publish(self, published: Published | None) -> None:
         """Send the actors newer parameters, as one whole state dict; a version sent already is skipped."""
-        if published is not None and published[0] != self.version:
+        if self.pool is not None and published is not None and published[0] != self.version:
             self.pool.publish(published[1], published[0])
             self.version = published[0]
 
     def collect(
-        self,
-        newest: Callable[[], Published | None],
-        on_trajectory: Callable[[Trajectory], bool],
-        check: Callable[[], None],
+        self, algo: OnPolicyAlgorithm, callback: BaseCallback, n_steps: int
     ) -> TrajectoryBatch | None:
-        """The next trajectories, at most one per actor, as one batch; None if ``on_trajectory`` said stop.
+        """The next trajectories (of ``n_steps`` each), at most one per actor, as one batch; None if a
+        callback stopped training.
 
         The group closes when every actor has sent one or when an actor sends again (its next
         trajectory opens the next group), so the learner runner still sees each actor's
-        trajectories in order. ``newest`` gives the parameters to broadcast while waiting,
-        ``on_trajectory`` counts each trajectory as it arrives (SB3's callbacks), and ``check``
-        re-raises what failed in the learner's threads.
+        trajectories in order.
         """
+        assert self.pool is not None, "collect() before start()"
+        callback.on_rollout_start()
         group: list[Trajectory] = []
         while len(group) < self.n_actors:
-            self.publish(newest())
+            self.publish(self.channel.latest)
             trajectory, self._carry = self._carry, None
             if trajectory is None:
                 trajectory = self.pool.next(_POLL_S)
-                check()
+                self.check()
                 if trajectory is None:
                     continue
             if any(t.actor_id == trajectory.actor_id for t in group):
@@ -100,14 +121,61 @@ class PoolActing:
                 break
             group.append(trajectory)
             self.rates.add(trajectory.actor_id, trajectory.cpu_seconds, trajectory.n_steps)
+            self.time.add(trajectory.cpu_seconds, trajectory.n_steps)
             self.stats.record({"train/policy_lag": self.version - trajectory.version})
-            if not on_trajectory(trajectory):
+            if not self._count(algo, trajectory, callback):
                 return None
+        callback.on_rollout_end()
         return trajectory_batch(group, self.device)
+
+    def _count(self, algo: OnPolicyAlgorithm, trajectory: Trajectory, callback: BaseCallback) -> bool:
+        """Count a trajectory's env steps and run the callbacks on each, with that step's infos."""
+        new_obs, actor = index_obs(trajectory.observations, slice(1, None)), f"actor {trajectory.actor_id}"
+        self.non_finite.check(trajectory.rewards, new_obs, algo.num_timesteps, actor)
+        dones = trajectory.dones
+        for t in range(trajectory.n_steps):
+            algo.num_timesteps += 1
+            infos, step_dones = trajectory.infos[t : t + 1], dones[t : t + 1]
+            callback.update_locals(
+                {
+                    "infos": infos,
+                    "dones": step_dones,
+                    "rewards": trajectory.rewards[t : t + 1],
+                    "actions": trajectory.actions[t : t + 1],
+                    "new_obs": index_obs(trajectory.observations, slice(t + 1, t + 2)),
+                    "actor_id": trajectory.actor_id,
+                }
+            )
+            if not callback.on_step():
+                return False
+            algo._update_info_buffer(infos, step_dones)
+        return True
 
     def stop(self) -> None:
         """Stop every actor (idempotent)."""
-        self.pool.stop()
+        pool, self.pool = self.pool, None
+        if pool is not None:
+            pool.stop()
+
+    def record(self, logger: Logger) -> None:
+        """The paper's actor SPS (env steps per CPU second of one actor process, and their sum), the
+        restarts, the env steps they lost, and the policy lag."""
+        self.time.pop()
+        actor_sps, actor_sps_sum = self.rates.pop()
+        logger.record("time/actor_sps", actor_sps)
+        logger.record("time/actor_sps_sum", actor_sps_sum)
+        if self.pool is not None:
+            logger.record("actors/restarts", self.pool.restarts)
+            logger.record("actors/lost_steps", self.pool.lost_steps)
+        for key, value in self.stats.pop().items():
+            logger.record(key, value)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Nothing: the actors end with each ``learn()``, and their envs with them."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
 
 
 def env_spec(env: GymEnv | str, actors: str) -> gym.envs.registration.EnvSpec:
