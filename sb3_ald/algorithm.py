@@ -33,7 +33,7 @@ from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distillation import Part
 from sb3_ald.distributions import make_distribution
 from sb3_ald.learning.loop import LearnerLoop
-from sb3_ald.learning.objective import VMPOObjective
+from sb3_ald.learning.objective import Objective
 from sb3_ald.learning.runner import Runner
 from sb3_ald.observations import check_observation_space
 from sb3_ald.policies import RecurrentSequencePolicy
@@ -68,7 +68,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     learner: RecurrentSequencePolicy | None = None
     #: the objective's modules, saved with the model by these attribute names
     objective_modules: tuple[str, ...] = ()
-    objective: VMPOObjective
+    objective: Objective
     # set by the subclass
     n_steps: int
     batch_size: int
@@ -80,7 +80,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     max_actor_restarts: int
     actor_runtime: Any
 
-    def _make_objective(self) -> VMPOObjective:
+    def _make_objective(self) -> Objective:
         """The learner's objective, built once the models and the runner are."""
         raise NotImplementedError
 

@@ -1,4 +1,4 @@
-"""Loss functions for the ALD learner: V-trace targets, V-MPO and distillation losses.
+"""Loss functions for the ALD learner: V-trace targets, V-MPO, PPO's clipped surrogate and distillation.
 
 All functions work on plain torch tensors so they can be tested in isolation and reused by
 both the learner (V-MPO) and the actor-learner distillation step (``categorical_kl`` gives
@@ -43,6 +43,14 @@ class VMPOLoss(NamedTuple):
     alpha: th.Tensor
     selected: th.Tensor
     weights: th.Tensor
+
+
+class ClippedSurrogate(NamedTuple):
+    """PPO's clipped surrogate: ``loss`` to backpropagate, and two diagnostics without grad."""
+
+    loss: th.Tensor
+    clip_fraction: th.Tensor  # share of samples whose ratio left [1 - clip, 1 + clip]
+    approx_kl: th.Tensor  # KL(old || new) estimated from the ratios: mean((r - 1) - log r)
 
 
 MAX_SKIPPED_IN_A_ROW = 5  # updates in a row with a non-finite value before training stops with an error
@@ -316,3 +324,23 @@ def vmpo_loss(
         selected=selected,
         weights=weights,
     )
+
+
+def clipped_surrogate(
+    log_probs: th.Tensor, old_log_probs: th.Tensor, advantages: th.Tensor, clip_range: float
+) -> ClippedSurrogate:
+    """PPO's clipped surrogate (Schulman et al., 2017), to minimise: ``-mean(min(r A, clip(r) A))``.
+
+    ``r = exp(log_probs - old_log_probs)`` is the ratio of the policy trained to the one the advantages
+    were taken against (ALD: the target learner); gradients flow through ``log_probs`` only.
+    """
+    if clip_range <= 0:
+        raise ValueError(f"clip_range must be > 0, got clip_range={clip_range}")
+    log_ratio = log_probs - old_log_probs.detach()
+    ratio = th.exp(log_ratio)
+    advantages = advantages.detach()
+    surrogate = th.min(ratio * advantages, th.clamp(ratio, 1.0 - clip_range, 1.0 + clip_range) * advantages)
+    with th.no_grad():
+        clip_fraction = ((ratio - 1.0).abs() > clip_range).float().mean()
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()
+    return ClippedSurrogate(-surrogate.mean(), clip_fraction, approx_kl)

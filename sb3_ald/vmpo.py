@@ -34,6 +34,7 @@ from sb3_ald.actor_runtimes import RuntimeFactory, check_actor_latency, check_ru
 from sb3_ald.algorithm import LearnerAlgorithm, check_spaces
 from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
 from sb3_ald.learning.objective import VMPOObjective
+from sb3_ald.learning.ppo import PPOObjective
 from sb3_ald.policies import (
     POLICY_ALIASES,
     AsymmetricPolicy,
@@ -50,6 +51,7 @@ SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
 
 _ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
+OBJECTIVES = ("vmpo", "ppo")  # learner_objective's values
 
 
 class VMPOArguments(TypedDict, total=False):
@@ -77,6 +79,9 @@ class VMPOArguments(TypedDict, total=False):
     vf_coef: float
     ent_coef: float
     max_grad_norm: float | None
+    learner_objective: str
+    clip_range: float
+    n_minibatches: int
     async_learner: bool
     queue_size: int
     actors: str
@@ -147,6 +152,14 @@ class VMPO(LearnerAlgorithm):
         policy can turn deterministic on a guess and stop exploring (MiniGrid's memory task); the bonus holds
         it back.
     :param max_grad_norm: gradient clipping; None disables it, as in the paper.
+    :param learner_objective: what the learner trains with: ``"vmpo"`` (V-MPO, the paper's) or ``"ppo"``
+        (PPO's clipped surrogate to the target network, with V-trace advantages, as IMPALA-style systems
+        such as RLlib's APPO do; :class:`~sb3_ald.learning.ppo.PPOObjective`). With PPO, ``n_epochs``
+        passes over each batch in ``n_minibatches`` groups of trajectories; V-MPO's own settings (the
+        duals, ``eps_*``, ``top_fraction``, ``estep_importance_weights``) do not apply.
+    :param clip_range: PPO's clip of the ratio to the target network, ``[1 - clip, 1 + clip]``.
+    :param n_minibatches: PPO's gradient steps per pass over a batch, each on a group of its trajectories
+        (V-MPO takes one step per pass, on the whole batch).
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
         False runs each update inline, deterministically for a fixed seed.
     :param queue_size: rollouts the learner queue holds before the actors wait.
@@ -174,7 +187,6 @@ class VMPO(LearnerAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = POLICY_ALIASES
     policy: RecurrentSequencePolicy
-    objective_modules = ("duals", "dual_optimizer")
     preset_families: ClassVar[tuple[tuple[type, str | None], ...]] = (
         (AsymmetricPolicy, "asymmetric"),
         (GTrXLPolicy, "vmpo_gtrxl"),
@@ -184,6 +196,9 @@ class VMPO(LearnerAlgorithm):
     vtrace_lambda: float = 1.0
     dual_learning_rate: float | None = None
     estep_importance_weights: bool = False
+    learner_objective: str = "vmpo"
+    clip_range: float = 0.2
+    n_minibatches: int = 1
 
     def __init__(
         self,
@@ -211,6 +226,9 @@ class VMPO(LearnerAlgorithm):
         vf_coef: float = 0.5,
         ent_coef: float = 0.0,
         max_grad_norm: float | None = None,
+        learner_objective: str = "vmpo",
+        clip_range: float = 0.2,
+        n_minibatches: int = 1,
         async_learner: bool = True,
         queue_size: int = 4,
         actors: str = "vecenv",
@@ -238,8 +256,16 @@ class VMPO(LearnerAlgorithm):
             ("target_update_interval", target_update_interval),
             ("n_epochs", n_epochs),
             ("queue_size", queue_size),
+            ("n_minibatches", n_minibatches),
         ):
             check_int(name, value, 1)
+        if learner_objective not in OBJECTIVES:
+            raise ValueError(f"learner_objective must be one of {OBJECTIVES}, got {learner_objective!r}")
+        if n_minibatches > batch_size:
+            raise ValueError(
+                f"n_minibatches must be at most batch_size ({batch_size}) trajectories, got {n_minibatches}"
+            )
+        check_positive("clip_range", clip_range)
         check_fraction("gamma", gamma)
         check_fraction("vtrace_lambda", vtrace_lambda)
         check_fraction("top_fraction", top_fraction, allow_zero=False)
@@ -317,6 +343,9 @@ class VMPO(LearnerAlgorithm):
             self.eps_alpha_cov = eps_alpha_cov
             self.top_fraction = top_fraction
             self.max_grad_norm = max_grad_norm
+            self.learner_objective = learner_objective
+            self.clip_range = clip_range
+            self.n_minibatches = n_minibatches
             self.async_learner = async_learner
             self.queue_size = queue_size
             self.actors = actors
@@ -392,16 +421,39 @@ class VMPO(LearnerAlgorithm):
             )
         self._setup_learner_loop()
 
-    def _make_objective(self) -> VMPOObjective:
-        """V-MPO on the learner, with this model's settings; its duals are saved by name."""
-        objective = VMPOObjective(
-            self.learner_model,
-            lambda batch: self.runner.start_state(self.learner_model, batch),
-            learning_rate=self.lr_schedule(1),
+    @property
+    def objective_modules(self) -> tuple[str, ...]:  # type: ignore[override]
+        """V-MPO's duals and their optimizer, saved with the model by these names (PPO has none)."""
+        return ("duals", "dual_optimizer") if self.learner_objective == "vmpo" else ()
+
+    def _make_objective(self) -> VMPOObjective | PPOObjective:
+        """The learner's objective, with this model's settings (V-MPO's duals are saved by name)."""
+        common: dict[str, Any] = dict(
             gamma=self.gamma,
             n_epochs=self.n_epochs,
             use_vtrace=self.use_vtrace,
             vtrace_lambda=self.vtrace_lambda,
+            vf_coef=self.vf_coef,
+            ent_coef=self.ent_coef,
+            max_grad_norm=self.max_grad_norm,
+            on_step=self._count_update,
+            after_step=self._refresh_target_every_interval,
+            lock=self._params_lock,
+        )
+        start_state = lambda batch: self.runner.start_state(self.learner_model, batch)  # noqa: E731
+        if self.learner_objective == "ppo":
+            return PPOObjective(
+                self.learner_model,
+                start_state,
+                n_minibatches=self.n_minibatches,
+                clip_range=self.clip_range,
+                rho_bar=1.0,
+                **common,
+            )
+        objective = VMPOObjective(
+            self.learner_model,
+            start_state,
+            learning_rate=self.lr_schedule(1),
             estep_importance_weights=self.estep_importance_weights,
             dual_learning_rate=self.dual_learning_rate,
             initial_eta=self.initial_eta,
@@ -411,12 +463,7 @@ class VMPO(LearnerAlgorithm):
             eps_alpha_mean=self.eps_alpha_mean,
             eps_alpha_cov=self.eps_alpha_cov,
             top_fraction=self.top_fraction,
-            vf_coef=self.vf_coef,
-            ent_coef=self.ent_coef,
-            max_grad_norm=self.max_grad_norm,
-            on_step=self._count_update,
-            after_step=self._refresh_target_every_interval,
-            lock=self._params_lock,
+            **common,
         )
         self.duals, self.dual_optimizer = objective.duals, objective.dual_optimizer
         return objective

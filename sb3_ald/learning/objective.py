@@ -4,29 +4,23 @@
 what one update does: ``n_epochs`` Adam steps of the model and the duals, PopArt's statistics from the
 batch's targets, and the guard that skips a step with a non-finite value. What an algorithm adds is handed
 in, not overridden: extra loss terms on the online logits (ALD's KL to its actor), and what to do when a
-step has been applied (count it, refresh the target). A second objective plugs in beside it with the same
-``loss`` / ``update`` interface.
+step has been applied (count it, refresh the target). PPO's objective (:mod:`sb3_ald.learning.ppo`)
+plugs in beside it with the same :class:`Objective` interface.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from contextlib import AbstractContextManager, nullcontext
-from typing import Any, NamedTuple
+from contextlib import AbstractContextManager
+from typing import Any, NamedTuple, Protocol
 
 import torch as th
 from torch import nn
 
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import DiagGaussian
-from sb3_ald.losses import (
-    MAX_SKIPPED_IN_A_ROW,
-    NonFiniteError,
-    all_finite,
-    inverse_softplus,
-    vmpo_loss,
-    vtrace,
-)
+from sb3_ald.learning.step import GuardedStep
+from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import MetricMeans
 
@@ -51,6 +45,31 @@ class ObjectiveLoss(NamedTuple):
     loss: th.Tensor
     value_targets: th.Tensor  # V-trace's v_s [T, B], which PopArt's statistics take
     stats: dict[str, float]
+
+
+class Objective(Protocol):
+    """What the shell trains with: V-MPO's (:class:`VMPOObjective`) or PPO's
+    (:class:`~sb3_ald.learning.ppo.PPOObjective`)."""
+
+    terms: list[LossTerm]  # extra loss terms on the online logits, handed in (ALD's KL to its actor)
+
+    @property
+    def stats(self) -> MetricMeans:
+        """The logged means of the steps since the last pop."""
+        ...
+
+    @property
+    def skipped(self) -> int:
+        """Steps skipped for a non-finite value."""
+        ...
+
+    def loss(self, batch: TrajectoryBatch) -> ObjectiveLoss:
+        """The loss on one batch (or minibatch), with its value targets and what to log."""
+        ...
+
+    def update(self, batch: TrajectoryBatch, learning_rate: float) -> None:
+        """Every gradient step the objective takes on a batch."""
+        ...
 
 
 class VMPOObjective:
@@ -103,14 +122,20 @@ class VMPOObjective:
         self.eps_alpha, self.eps_alpha_mean, self.eps_alpha_cov = eps_alpha, eps_alpha_mean, eps_alpha_cov
         self.vf_coef, self.ent_coef, self.max_grad_norm = vf_coef, ent_coef, max_grad_norm
         self.terms = list(terms)
-        self.on_step, self.after_step = on_step, after_step
-        self.lock: AbstractContextManager[Any] = lock if lock is not None else nullcontext()
+        self.guarded_step = GuardedStep(model, max_grad_norm, on_step, after_step, lock)
         parts = len(model.action_dist.trust_region_names)
         self.duals = VMPODuals(initial_eta, initial_alpha, parts).to(model.device)
         self.dual_optimizer = th.optim.Adam(self.duals.parameters(), lr=self.dual_lr(learning_rate))
-        self.stats = MetricMeans()  # the logged means of the steps since the last pop
-        self.skipped = 0  # steps skipped for a non-finite value
-        self._skipped_in_a_row = 0
+
+    @property
+    def stats(self) -> MetricMeans:
+        """The logged means of the steps since the last pop."""
+        return self.guarded_step.stats
+
+    @property
+    def skipped(self) -> int:
+        """Steps skipped for a non-finite value."""
+        return self.guarded_step.skipped
 
     @property
     def trust_region_eps(self) -> float | tuple[float, ...]:
@@ -201,62 +226,7 @@ class VMPOObjective:
 
     def step(self, batch: TrajectoryBatch, learning_rate: float, update_statistics: bool = True) -> bool:
         """One Adam step of the model and the duals, and PopArt's statistics; False if it was skipped."""
-        model = self.model
-        rates = ((model.optimizer, learning_rate), (self.dual_optimizer, self.dual_lr(learning_rate)))
-        for optimizer, rate in rates:
-            for group in optimizer.param_groups:
-                group["lr"] = rate
         loss, value_targets, stats = self.loss(batch)
-        model.optimizer.zero_grad(set_to_none=True)
-        self.dual_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.max_grad_norm is not None:
-            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
-        if not self._finite(loss, value_targets, batch, stats):
-            return False
-        with self.lock:
-            model.optimizer.step()
-            self.dual_optimizer.step()
-            if update_statistics:
-                model.value_net.update(value_targets)
-            if self.on_step is not None:
-                self.on_step()
-        stats.update(
-            {
-                "train/loss": loss.item(),
-                "train/learning_rate": learning_rate,
-                "train/popart_mean": model.value_net.mean.item(),
-                "train/popart_std": model.value_net.std.item(),
-            }
-        )
-        self.stats.record(stats)
-        if self.after_step is not None:
-            self.after_step()
-        return True
-
-    def _finite(
-        self, loss: th.Tensor, value_targets: th.Tensor, batch: TrajectoryBatch, stats: dict[str, float]
-    ) -> bool:
-        """Whether the loss, the gradients and PopArt's next statistics are finite; else the step is
-        skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training stops with the
-        batch's statistics."""
-        params = [*self.model.parameters(), *self.duals.parameters()]
-        if all_finite([loss, *(p.grad for p in params)]) and self.model.value_net.update_stays_finite(
-            value_targets
-        ):
-            self._skipped_in_a_row = 0
-            return True
-        self.skipped += 1
-        self._skipped_in_a_row += 1
-        if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
-            rewards = batch.rewards
-            losses = ", ".join(f"{key.split('/')[-1]} {value:.4g}" for key, value in stats.items())
-            raise NonFiniteError(
-                f"{self._skipped_in_a_row} learner updates in a row had a non-finite loss, gradient or "
-                f"PopArt statistic; the last batch: rewards in "
-                f"[{rewards.min().item()}, {rewards.max().item()}] "
-                f"(mean {rewards.mean().item()}, {int((~th.isfinite(rewards)).sum())} non-finite), value "
-                f"targets in [{value_targets.min().item()}, {value_targets.max().item()}], "
-                f"losses {losses}"
-            )
-        return False
+        rates = ((self.model.optimizer, learning_rate), (self.dual_optimizer, self.dual_lr(learning_rate)))
+        statistics = value_targets if update_statistics else None
+        return self.guarded_step.apply(loss, stats, rates, batch, value_targets, statistics)
