@@ -327,19 +327,30 @@ def vmpo_loss(
 
 
 def clipped_surrogate(
-    log_probs: th.Tensor, old_log_probs: th.Tensor, advantages: th.Tensor, clip_range: float
+    log_probs: th.Tensor,
+    old_log_probs: th.Tensor,
+    advantages: th.Tensor,
+    clip_range: float,
+    dual_clip: float | None = None,
 ) -> ClippedSurrogate:
     """PPO's clipped surrogate (Schulman et al., 2017), to minimise: ``-mean(min(r A, clip(r) A))``.
 
     ``r = exp(log_probs - old_log_probs)`` is the ratio of the policy trained to the one the advantages
-    were taken against (ALD: the target learner); gradients flow through ``log_probs`` only.
+    were taken against (ALD: the target learner); gradients flow through ``log_probs`` only. With
+    ``dual_clip`` c > 1, the objective of a negative advantage is also bounded below by ``c A`` (dual-clip
+    PPO, Ye et al., 2020): actions the behaviour policy took where the target's density is tiny (a
+    Gaussian's tails) give huge ratios, and their unbounded ``r A`` would otherwise swamp the gradient.
     """
     if clip_range <= 0:
         raise ValueError(f"clip_range must be > 0, got clip_range={clip_range}")
+    if dual_clip is not None and dual_clip <= 1:
+        raise ValueError(f"dual_clip must be > 1 or None, got dual_clip={dual_clip}")
     log_ratio = log_probs - old_log_probs.detach()
     ratio = th.exp(log_ratio)
     advantages = advantages.detach()
     surrogate = th.min(ratio * advantages, th.clamp(ratio, 1.0 - clip_range, 1.0 + clip_range) * advantages)
+    if dual_clip is not None:
+        surrogate = th.where(advantages < 0, th.max(surrogate, dual_clip * advantages), surrogate)
     with th.no_grad():
         clip_fraction = ((ratio - 1.0).abs() > clip_range).float().mean()
         approx_kl = ((ratio - 1.0) - log_ratio).mean()

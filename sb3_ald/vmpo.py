@@ -52,6 +52,7 @@ SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
 _ACTION_SPACES = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box)
 OBJECTIVES = ("vmpo", "ppo")  # learner_objective's values
+DUAL_CLIP = 3.0  # PPO's bound on a negative advantage's objective, as dual-clip PPO's c (Ye et al., 2020)
 
 
 class VMPOArguments(TypedDict, total=False):
@@ -157,7 +158,9 @@ class VMPO(LearnerAlgorithm):
         such as RLlib's APPO do; :class:`~sb3_ald.learning.ppo.PPOObjective`). With PPO, ``n_epochs``
         passes over each batch in ``n_minibatches`` groups of trajectories; V-MPO's own settings (the
         duals, ``eps_*``, ``top_fraction``, ``estep_importance_weights``) do not apply.
-    :param clip_range: PPO's clip of the ratio to the target network, ``[1 - clip, 1 + clip]``.
+    :param clip_range: PPO's clip of the ratio to the target network, ``[1 - clip, 1 + clip]``; a negative
+        advantage's objective is also bounded below by 3 A (dual-clip PPO), since the actions are the
+        actor's and the target's ratio on them can be huge.
     :param n_minibatches: PPO's gradient steps per pass over a batch, each on a group of its trajectories
         (V-MPO takes one step per pass, on the whole batch).
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
@@ -386,10 +389,17 @@ class VMPO(LearnerAlgorithm):
         :param overrides: constructor arguments that replace the entry's (``seed``, ``n_envs``, ...).
             The envs are in-process (``DummyVecEnv``, rl-zoo3's default) unless ``vec_env_cls`` says;
             an entry's ``env_wrapper`` and ``normalize`` apply as rl-zoo3 applies them.
-            ``policy`` picks the family for VMPO: the LSTM, GTrXL or Asymmetric baseline.
+            ``policy`` picks the family for VMPO: the LSTM, GTrXL or Asymmetric baseline;
+            ``learner_objective="ppo"`` the PPO entries of the CPU preset (``<family>_ppo_cpu.yml``).
         """
         register_envs(env_id)  # rl-zoo3's NoVel ids, popgym's, MiniGrid's: what the presets have entries for
-        hyperparams = load_preset(cls.preset_family(overrides.get("policy", "LstmPolicy")), preset, env_id)
+        family = cls.preset_family(overrides.get("policy", "LstmPolicy"))
+        if overrides.get("learner_objective", "vmpo") != "vmpo":  # PPO's own entries: <family>_ppo_cpu.yml
+            if preset != "cpu":
+                raise ValueError(f"learner_objective={overrides['learner_objective']!r} has CPU presets only "
+                                 f"(the paper's are V-MPO's), got preset={preset!r}")  # fmt: skip
+            family = f"{family}_{overrides['learner_objective']}"
+        hyperparams = load_preset(family, preset, env_id)
         kwargs = {**constructor_kwargs(hyperparams), **overrides}
         wrapper, normalize = wrapper_class(hyperparams), normalize_kwargs(hyperparams)
         if wrapper is None and normalize is None:
@@ -447,6 +457,7 @@ class VMPO(LearnerAlgorithm):
                 start_state,
                 n_minibatches=self.n_minibatches,
                 clip_range=self.clip_range,
+                dual_clip=DUAL_CLIP,
                 rho_bar=1.0,
                 **common,
             )

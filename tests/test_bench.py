@@ -115,6 +115,20 @@ def test_startup_bench_measures_seconds_memory_and_processes(tmp_path, monkeypat
     assert measured["processes"] == 1 and measured["n_envs"] == 2
 
 
+def test_profile_splits_a_run_into_components_that_add_up(tmp_path):
+    from sb3_ald.bench.profile import bench_profile
+
+    result = bench_profile("IMaze-9-v0", "ald", 320, tmp_path)
+    seconds = result["components_s"]
+    learner = {"learner forward", "learner backward + optimizer"}
+    assert set(seconds) == {"env", "acting", "runner", *learner, "distillation", "logging", "other"}
+    assert all(seconds[name] > 0 for name in ("env", "acting", "runner", "learner forward", "distillation"))
+    assert sum(seconds.values()) == pytest.approx(result["profiled_s"])
+    assert result["n_updates"] > 0 and result["threaded_wall_s"] > 0
+    table = (tmp_path / "IMaze-9-v0_ald.md").read_text()
+    assert "| learner backward + optimizer |" in table and "Threaded" in table
+
+
 def test_the_default_envs_step_in_subprocesses():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -152,11 +166,18 @@ SUBCOMMAND_OPTIONS = {
     "startup": {"--env": "IMaze-9-v0", "--rounds": "5", "--out": None},
     "external": {
         "--envs": "CartPoleNoVel-v1 PendulumNoVel-v1 popgym-RepeatPreviousEasy-v0 MiniGrid-MemoryS7-v0",
-        "--methods": "ald vmpo-lstm ppo_lstm",
-        "--seeds": "3",
+        "--methods": "ald ald-ppo vmpo-lstm gtrxl-ppo ppo_lstm",
+        "--seeds": "5",
         "--steps": None,
         "--out": "experiments/results/external",
         "--report": None,
+    },
+    "profile": {
+        "--env": "IMaze-9-v0",
+        "--algo": "ald",
+        "--steps": "30000",
+        "--learner-objective": None,
+        "--out": "experiments/results/profile",
     },
     "all": {
         "--env": "IMaze-9-v0",

@@ -1,4 +1,4 @@
-"""`python -m sb3_ald.bench external`: the three methods side by side on a public benchmark (tiny budget)."""
+"""`python -m sb3_ald.bench external`: the methods side by side on a public benchmark (tiny budget)."""
 
 import json
 import re
@@ -17,12 +17,14 @@ pytest.importorskip("sb3_contrib")
 
 def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
     args = ["external", "--envs", "CartPoleNoVel-v1", "--seeds", "2", "--steps", "320"]
-    args += ["--out", str(tmp_path)]
+    args += ["--methods", "ald", "ald-ppo", "ppo_lstm", "--out", str(tmp_path)]
     main(args)
     first = capsys.readouterr().out
     table = (tmp_path / "external.md").read_text()
-    for method in ("ALD", "VMPO-LSTM", "RecurrentPPO"):
+    for method in ("ALD", "ALD-PPO", "RecurrentPPO"):
         assert f"| CartPoleNoVel-v1 | {method} |" in table
+    # which objective won for ALD, and by how much
+    assert re.search(r"\| CartPoleNoVel-v1 \| [-\d.]+ \| [-\d.]+ \| (PPO|V-MPO|neither) \| [\d.]+ \|", table)
     runs = sorted((tmp_path / "runs").glob("*.json"))
     assert len(runs) == 6 and (tmp_path / "CartPoleNoVel-v1.png").stat().st_size > 0
     record = json.loads(runs[0].read_text())
@@ -35,8 +37,9 @@ def test_external_trains_evaluates_tabulates_and_resumes(tmp_path, capsys):
     (tmp_path / "runs" / "CartPoleNoVel-v1_ald_seed1.json").unlink()  # an unfinished run
     main([*args, "--report"])  # tabulates what is on disk; trains nothing
     assert '"eval_deterministic"' not in capsys.readouterr().out
-    rows = [line.split(" | ") for line in (tmp_path / "external.md").read_text().splitlines()[2:]]
-    assert {row[1]: row[3] for row in rows} == {"ALD": "1", "VMPO-LSTM": "2", "RecurrentPPO": "2"}
+    main_table = (tmp_path / "external.md").read_text().split("\n\n")[0]
+    rows = [line.split(" | ") for line in main_table.splitlines()[2:]]
+    assert {row[1]: row[3] for row in rows} == {"ALD": "1", "ALD-PPO": "2", "RecurrentPPO": "2"}
 
 
 def test_external_names_the_extra_an_env_needs(monkeypatch):

@@ -24,6 +24,7 @@ PPO_SETTINGS = dict(
     n_epochs=1,
     n_minibatches=1,
     clip_range=0.2,
+    dual_clip=None,
     use_vtrace=True,
     vtrace_lambda=1.0,
     rho_bar=1.0,
@@ -167,3 +168,18 @@ def test_ald_with_ppo_recalls_a_cue_with_a_transformer_learner_and_a_distilled_a
     finally:
         model.close()
     assert stop.success >= 0.9, f"success {stop.success:.2f} after {model.num_timesteps} steps"
+
+
+def test_dual_clip_bounds_a_negative_advantages_objective_by_hand():
+    """Ratios 5 and 0.5 with advantages -1 and -1, clip 0.2, dual clip 3: PPO's objective min(rA, clip(r)A)
+    is -5 and -0.8; the dual clip lifts -5 to max(-5, 3 * -1) = -3 (no gradient) and leaves -0.8. Loss
+    (3 + 0.8) / 2 = 1.9; without the dual clip (5 + 0.8) / 2 = 2.9."""
+    log_probs = th.log(th.tensor([5.0, 0.5])).requires_grad_()
+    advantages = th.tensor([-1.0, -1.0])
+    dual = clipped_surrogate(log_probs, th.zeros(2), advantages, 0.2, dual_clip=3.0)
+    th.testing.assert_close(dual.loss, th.tensor(1.9))
+    dual.loss.backward()
+    th.testing.assert_close(log_probs.grad, th.tensor([0.0, 0.0]))  # -3 is flat; -0.8 is the clipped side
+    th.testing.assert_close(clipped_surrogate(log_probs, th.zeros(2), advantages, 0.2).loss, th.tensor(2.9))
+    with pytest.raises(ValueError, match="dual_clip must be > 1"):
+        clipped_surrogate(log_probs, th.zeros(2), advantages, 0.2, dual_clip=1.0)

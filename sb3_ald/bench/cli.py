@@ -18,8 +18,11 @@
   from an env id, per way of building them, each in a fresh interpreter (:mod:`sb3_ald.bench.startup`);
 - ``soak``: ALD on ``--actors`` actor processes for ``--minutes`` while a random actor is killed every
   ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.bench.soak`; not in ``all``);
-- ``external``: ALD, VMPO-LSTM and RecurrentPPO trained side by side on public memory benchmarks at one
-  env-step budget, ``--seeds`` each, evaluated deterministically (:mod:`sb3_ald.bench.external`).
+- ``external``: ALD (with each objective), the baselines and RecurrentPPO trained side by side on public
+  memory benchmarks at one env-step budget, ``--seeds`` each, evaluated deterministically
+  (:mod:`sb3_ald.bench.external`);
+- ``profile``: where each second of one run of a CPU preset entry goes, per component
+  (:mod:`sb3_ald.bench.profile`).
 
 Every candidate is timed for the same wall time in each round, rounds rotate the order, and medians
 (and ratios) are reported, so figures taken side by side in one run on a noisy machine compare.
@@ -38,6 +41,7 @@ from typing import Any
 import torch as th
 
 from sb3_ald.bench.external import ENVS, METHODS, bench_external
+from sb3_ald.bench.profile import bench_profile
 from sb3_ald.bench.throughput import bench_actors, bench_distill, bench_envs, bench_learner, bench_pool
 from sb3_ald.paper_envs import machine
 
@@ -83,12 +87,17 @@ OPTIONS: dict[str, dict[str, Any]] = {
         "metavar": "METHOD",
         "help": f"of {', '.join(METHODS)} (default: {' '.join(METHODS)})",
     },
-    "--seeds": {"type": int, "default": 3, "help": "seeds per method and env (default: %(default)s)"},
+    "--seeds": {"type": int, "default": 5, "help": "seeds per method and env (default: %(default)s)"},
     "--steps": {
         "type": int,
         "help": "env steps per run (default: each env's budget in sb3_ald.bench.external)",
     },
     "--report": {"action": "store_true", "help": "tabulate the finished runs on disk, train nothing"},
+    "--algo": {"choices": ["ald", "vmpo"], "default": "ald", "help": "the algorithm (default: %(default)s)"},
+    "--learner-objective": {
+        "choices": ["vmpo", "ppo"],
+        "help": "the learner's objective (default: the preset entry's)",
+    },
 }
 
 
@@ -136,13 +145,26 @@ SUBCOMMANDS = {
         },
     ),
     "external": Subcommand(
-        "ALD, VMPO-LSTM and RecurrentPPO side by side on public memory benchmarks",
+        "ALD (each objective), the baselines and RecurrentPPO side by side on public memory benchmarks",
         ("--envs", "--methods", "--seeds", "--steps", "--out", "--report"),
         {
             "--out": {
                 "default": Path("experiments/results/external"),
                 "help": "the folder of the runs, the table and the curves (default: %(default)s)",
             }
+        },
+    ),
+    "profile": Subcommand(
+        "seconds per component (acting, env, runner, learner forward and backward, distillation, logging) of "
+        "one run of a CPU preset entry",
+        ("--env", "--algo", "--steps", "--learner-objective", "--out"),
+        {
+            "--steps": {"type": int, "default": 30_000, "help": "env steps (default: %(default)s)"},
+            "--out": {
+                "type": Path,
+                "default": Path("experiments/results/profile"),
+                "help": "where the JSON and the table go (default: %(default)s)",
+            },
         },
     ),
     "all": Subcommand(
@@ -183,6 +205,12 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.what == "soak":
         _report_soak(args)
+        return
+    if args.what == "profile":
+        from sb3_ald.registry import register_envs
+
+        register_envs(args.env)
+        bench_profile(args.env, args.algo, args.steps, args.out, args.learner_objective)
         return
     if args.what == "startup":
         _report_startup(args)

@@ -1,7 +1,10 @@
-"""Side by side on public memory benchmarks: ALD, VMPO-LSTM and sb3-contrib's RecurrentPPO at one budget.
+"""Side by side on public memory benchmarks: ALD (each objective), the baselines and RecurrentPPO.
 
-    python -m sb3_ald.bench external [--envs CartPoleNoVel-v1 ...] [--seeds 3] [--steps N] \\
-        [--out experiments/results/external]
+    python -m sb3_ald.bench external [--envs CartPoleNoVel-v1 ...] [--seeds 5] [--steps N] \\
+        [--methods ald ald-ppo ...] [--out experiments/results/external]
+
+The methods: ALD with V-MPO (``ald``) and with PPO (``ald-ppo``), the LSTM baseline with V-MPO
+(``vmpo-lstm``), the GTrXL trained with PPO (``gtrxl-ppo``) and sb3-contrib's RecurrentPPO (``ppo_lstm``).
 
 Each run trains one method on one env for the env's budget (``BUDGETS``, RecurrentPPO's rl-zoo3
 budget where it has one; ``--steps`` overrides), records its training curve (mean return of the last 100
@@ -38,7 +41,20 @@ from sb3_ald.preset import constructor_kwargs, linear_schedules, load_preset, no
 from sb3_ald.registry import register_envs
 
 ENVS = ("CartPoleNoVel-v1", "PendulumNoVel-v1", "popgym-RepeatPreviousEasy-v0", "MiniGrid-MemoryS7-v0")
-METHODS = {"ald": "ALD", "vmpo-lstm": "VMPO-LSTM", "ppo_lstm": "RecurrentPPO"}
+METHODS = {
+    "ald": "ALD",
+    "ald-ppo": "ALD-PPO",
+    "vmpo-lstm": "VMPO-LSTM",
+    "gtrxl-ppo": "GTrXL-PPO",
+    "ppo_lstm": "RecurrentPPO",
+}
+# each of our methods: its algorithm, its CPU preset family, and the policy that family is for
+FAMILIES = {
+    "ald": ("ALD", "ald", "LstmPolicy"),
+    "ald-ppo": ("ALD", "ald_ppo", "LstmPolicy"),
+    "vmpo-lstm": ("VMPO", "vmpo", "LstmPolicy"),
+    "gtrxl-ppo": ("VMPO", "vmpo_gtrxl_ppo", "GTrXLPolicy"),
+}
 BUDGETS = {
     "CartPoleNoVel-v1": 100_000,
     "PendulumNoVel-v1": 100_000,
@@ -171,9 +187,9 @@ def _algorithm(method: str) -> Any:
         from sb3_contrib import RecurrentPPO
 
         return RecurrentPPO
-    from sb3_ald import ALD, VMPO
+    import sb3_ald
 
-    return ALD if method == "ald" else VMPO
+    return getattr(sb3_ald, FAMILIES[method][0])
 
 
 def settings(method: str, env_id: str) -> dict[str, Any]:
@@ -183,7 +199,7 @@ def settings(method: str, env_id: str) -> dict[str, Any]:
         _, normalize, n_envs = ppo_lstm_settings(env_id)
         entry: dict[str, Any] = {"rl-zoo3 ppo_lstm entry": env_id}
     else:
-        entry = load_preset("ald" if method == "ald" else "vmpo", "cpu", env_id)
+        entry = load_preset(FAMILIES[method][1], "cpu", env_id)
         normalize, n_envs = normalize_kwargs(entry), entry.get("n_envs", 8)
     wrapper = entry.get("env_wrapper", WRAPPERS.get(env_id))
     config = {"method": method, "env": env_id, "entry": entry, "wrapper": wrapper, "normalize": normalize}
@@ -211,10 +227,9 @@ def build(config: dict[str, Any], seed: int) -> Any:
     if config["method"] == "ppo_lstm":
         kwargs, _, _ = ppo_lstm_settings(config["env"])
         return cls("MlpLstmPolicy", env, seed=seed, **kwargs)
-    kwargs = constructor_kwargs(
-        load_preset("ald" if config["method"] == "ald" else "vmpo", "cpu", config["env"])
-    )
+    kwargs = constructor_kwargs(load_preset(FAMILIES[config["method"]][1], "cpu", config["env"]))
     kwargs.pop("n_envs", None)
+    kwargs.setdefault("policy", FAMILIES[config["method"]][2])
     return cls(env=env, seed=seed, async_learner=False, **kwargs)  # one seed, one result
 
 
@@ -307,12 +322,14 @@ def run(
 
 
 def table(records: list[dict[str, Any]]) -> str:
-    """Deterministic evaluation (mean +- std over seeds, and per seed) and wall-clock per env and method."""
+    """Deterministic evaluation (mean +- std over seeds, the worst seed, and each) and wall-clock per env and
+    method; then, where ALD ran with both objectives, which one won on each env and by how much."""
     lines = [
-        "| env | method | env steps | seeds | deterministic return (mean +- std over seeds) | per seed "
-        "| wall-clock s (median) |",
-        "|---|---|---|---|---|---|---|",
+        "| env | method | env steps | seeds | deterministic return (mean +- std over seeds) | worst seed "
+        "| per seed | wall-clock s (median) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    means: dict[tuple[str, str], float] = {}
     for env_id in dict.fromkeys(r["env"] for r in records):
         for method, label in METHODS.items():
             runs = sorted(
@@ -322,13 +339,22 @@ def table(records: list[dict[str, Any]]) -> str:
                 continue
             returns = [r["eval_deterministic"] for r in runs]
             mean, std = statistics.mean(returns), statistics.pstdev(returns)
+            means[env_id, method] = mean
             seeds = " / ".join(f"{x:.2f}" for x in returns)
             wall = statistics.median(r["wall_s"] for r in runs)
-            steps = f"{runs[0]['env_steps']:,}"
-            returns_cell = f"{mean:.2f} +- {std:.2f}"
-            lines.append(
-                f"| {env_id} | {label} | {steps} | {len(runs)} | {returns_cell} | {seeds} | {wall:.0f} |"
-            )
+            returns_cell, worst = f"{mean:.2f} +- {std:.2f}", f"{min(returns):.2f}"
+            cells = [env_id, label, f"{runs[0]['env_steps']:,}", str(len(runs)), returns_cell, worst, seeds]
+            cells.append(f"{wall:.0f}")
+            lines.append(f"| {' | '.join(cells)} |")
+    envs = dict.fromkeys(r["env"] for r in records)
+    both = [env_id for env_id in envs if {(env_id, "ald"), (env_id, "ald-ppo")} <= means.keys()]
+    if both:
+        lines += ["", "| env | ALD with V-MPO | ALD with PPO | the objective that won | by |"]
+        lines.append("|---|---|---|---|---|")
+        for env_id in both:
+            vmpo, ppo = means[env_id, "ald"], means[env_id, "ald-ppo"]
+            winner = "PPO" if ppo > vmpo else "V-MPO" if vmpo > ppo else "neither"
+            lines.append(f"| {env_id} | {vmpo:.2f} | {ppo:.2f} | {winner} | {abs(ppo - vmpo):.2f} |")
     return "\n".join(lines) + "\n"
 
 

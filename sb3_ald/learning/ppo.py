@@ -6,7 +6,9 @@ and V-trace corrects for the behaviour policy, with advantages ``rho_s (r_s + ga
 and value targets ``v_s`` (``rho = min(rho_bar, pi_T / pi_A)``). Each update runs ``n_epochs`` passes
 over the batch in ``n_minibatches`` groups of whole trajectories (recurrent models need their
 sequences), with a value loss on PopArt's normalised targets, an entropy bonus and gradient clipping.
-The distillation is the same whatever the objective.
+The actions are not the target's own samples, so where the target's density is tiny the ratio can be
+huge: a negative advantage's objective is bounded below as dual-clip PPO bounds it. The distillation is
+the same whatever the objective.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from sb3_ald.losses import clipped_surrogate, vtrace
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import MetricMeans
 
+_NOISE = 1e-4  # |log rho| below this is rounding, not a clipped ratio
+
 
 class PPOObjective:
     """PPO with V-trace advantages on batches of trajectories, and a PopArt value head.
@@ -36,6 +40,7 @@ class PPOObjective:
     :param n_epochs: passes over each batch.
     :param n_minibatches: groups of trajectories per pass, each one gradient step.
     :param clip_range: the surrogate's clip of the ratio to the target, ``[1 - clip, 1 + clip]``.
+    :param dual_clip: bound a negative advantage's objective below by ``dual_clip * A`` (None: PPO's own).
     :param use_vtrace: correct for the behaviour policy with V-trace's importance ratios (else none).
     :param vtrace_lambda: V-trace's trace coefficient (1: n-step targets).
     :param rho_bar: V-trace's clip of the importance ratios ``pi_T / pi_A`` (and of the traces).
@@ -57,6 +62,7 @@ class PPOObjective:
         n_epochs: int,
         n_minibatches: int,
         clip_range: float,
+        dual_clip: float | None,
         use_vtrace: bool,
         vtrace_lambda: float,
         rho_bar: float,
@@ -70,7 +76,7 @@ class PPOObjective:
     ) -> None:
         self.model, self.start_state = model, start_state
         self.gamma, self.n_epochs, self.n_minibatches = gamma, n_epochs, n_minibatches
-        self.clip_range, self.rho_bar = clip_range, rho_bar
+        self.clip_range, self.dual_clip, self.rho_bar = clip_range, dual_clip, rho_bar
         self.use_vtrace, self.vtrace_lambda = use_vtrace, vtrace_lambda
         self.vf_coef, self.ent_coef = vf_coef, ent_coef
         self.terms = list(terms)
@@ -112,11 +118,15 @@ class PPOObjective:
         logits = out.logits[:steps]
         log_probs = dist.log_prob(logits, batch.actions)
         advantages = returns.advantages / popart.std  # on the scale of PopArt's normalised values
-        surrogate = clipped_surrogate(log_probs, target_log_probs, advantages, self.clip_range)
+        clip = self.clip_range, self.dual_clip
+        surrogate = clipped_surrogate(log_probs, target_log_probs, advantages, *clip)
         value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
         entropy = dist.entropy(logits).mean()
         loss = surrogate.loss + self.vf_coef * value_loss - self.ent_coef * entropy
-        rho_clipped = (target_log_probs - behaviour_log_probs > math.log(self.rho_bar)).float().mean()
+        # where V-trace clipped pi_T / pi_A: by more than float noise (the acting and target copies are often
+        # the same parameters, evaluated step by step and over the sequence)
+        log_rhos = target_log_probs - behaviour_log_probs
+        rho_clipped = (log_rhos > math.log(self.rho_bar) + _NOISE).float().mean()
         stats = {
             "train/policy_loss": surrogate.loss.item(),
             "train/value_loss": value_loss.item(),
