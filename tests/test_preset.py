@@ -93,3 +93,23 @@ def test_the_public_benchmark_entries_are_the_same_in_the_paper_and_cpu_presets(
     cpu = yaml.safe_load(preset_file(family, "cpu").read_text())
     for env_id in ("default", *ENVS):
         assert paper[env_id] == cpu[env_id], f"{family}: the {env_id} entries differ"
+
+
+@pytest.mark.parametrize(
+    ("cls", "policy", "family"),
+    [
+        (ALD, "LstmPolicy", "ald_ppo"),
+        (VMPO, "LstmPolicy", "vmpo_ppo"),
+        (VMPO, "GTrXLPolicy", "vmpo_gtrxl_ppo"),
+    ],
+)
+def test_from_preset_with_ppo_reads_the_families_ppo_entries(cls, policy, family):
+    entry = load_preset(family, "cpu", "IMaze-9-v0")  # the default entry
+    assert entry["learner_objective"] == "ppo"
+    model = cls.from_preset("cpu", "IMaze-9-v0", policy=policy, learner_objective="ppo", n_envs=2)
+    assert model.learner_objective == "ppo" and model.n_minibatches == entry["n_minibatches"]
+    transformer = cls is ALD or policy == "GTrXLPolicy"
+    assert type(model.learner_model).__name__ == ("GTrXLPolicy" if transformer else "LstmPolicy")
+    model.close()
+    with pytest.raises(ValueError, match="has CPU presets only"):
+        cls.from_preset("paper", "IMaze-9-v0", policy=policy, learner_objective="ppo")

@@ -154,7 +154,8 @@ def test_the_docs_show_the_external_benchmark_table_of_the_committed_runs():
 
     results = ROOT / "experiments" / "results" / "external"
     committed = (results / "external.md").read_text()
-    envs = list(dict.fromkeys(line.split(" | ")[0].lstrip("| ") for line in committed.splitlines()[2:]))
+    rows = committed.split("\n\n")[0].splitlines()[2:]  # the first table: one row per env and method
+    envs = list(dict.fromkeys(line.split(" | ")[0].lstrip("| ") for line in rows))
     runs = sorted(p for p in (results / "runs").glob("*.json") if re.search(r"_seed\d+\.json$", p.name))
     records = [json.loads(p.read_text()) for p in runs]  # not a checkpoint of an unfinished run
     assert {r["env"] for r in records} == set(envs)

@@ -1,0 +1,1 @@
+../sb3_ald/presets/ald_ppo_cpu.yml

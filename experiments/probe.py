@@ -1,0 +1,76 @@
+"""One seed of a method's CPU entry with overrides, evaluated as `bench external` evaluates: a quick probe.
+
+    python experiments/probe.py --algo vmpo --env PendulumNoVel-v1 --steps 100000 \\
+        learner_objective=ppo n_epochs=10 n_minibatches=8 n_steps=128
+
+The entry is the V-MPO CPU preset's (`ald_cpu.yml` or `vmpo_cpu.yml`) with the overrides on top, the learner
+inline (one result per seed). It prints one JSON line (appended to --out): the deterministic return over 20
+episodes on an env seeded apart, the wall-clock, and the objective's statistics averaged over the last 50
+steps (PPO: clip fraction, approx KL to the target, the share of V-trace's ratios clipped, entropy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import yaml
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_ald import ALD, VMPO
+from sb3_ald.bench import external
+from sb3_ald.preset import constructor_kwargs, load_preset
+from sb3_ald.registry import register_envs
+
+STATS = ("train/clip_fraction", "train/approx_kl", "train/rho_clipped", "train/entropy")
+
+
+def probe(algo: str, env_id: str, seed: int, steps: int, **overrides) -> dict:
+    register_envs(env_id)
+    config = external.settings("ald" if algo == "ald" else "vmpo-lstm", env_id)
+    env = external.make_envs(env_id, config["wrapper"], config["n_envs"], seed)
+    if config["normalize"] is not None:
+        env = VecNormalize(env, **config["normalize"])
+    kwargs = constructor_kwargs(load_preset("ald" if algo == "ald" else "vmpo", "cpu", env_id))
+    kwargs.pop("n_envs", None)
+    cls = ALD if algo == "ald" else VMPO
+    model = cls(env=env, seed=seed, async_learner=False, **{**kwargs, **overrides})
+    history: list[dict[str, float]] = []
+    model.objective.stats.listeners.append(history.append)
+    began = time.perf_counter()
+    model.learn(steps)
+    wall = time.perf_counter() - began
+    test_envs = external.make_envs(env_id, config["wrapper"], 1, seed + 1000)  # seeded apart
+    eval_env = external.with_training_statistics(test_envs, model.get_env())
+    mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
+    model.close()
+    eval_env.close()
+    last = history[-50:]
+    stats = {key: round(sum(s.get(key, 0.0) for s in last) / max(len(last), 1), 4) for key in STATS}
+    return {"algo": algo, "env": env_id, "seed": seed, "steps": steps, "overrides": overrides,
+            "eval_deterministic": round(float(mean), 2), "wall_s": round(wall), **stats}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python experiments/probe.py", description=__doc__.split("\n")[0])
+    parser.add_argument("--algo", choices=["ald", "vmpo"], default="ald")
+    parser.add_argument("--env", default="CartPoleNoVel-v1")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--out", type=Path, default=Path("experiments/results/ppo/probes.jsonl"))
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="constructor arguments (YAML)")
+    args = parser.parse_args()
+    overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.overrides)}
+    record = probe(args.algo, args.env, args.seed, args.steps, **overrides)
+    line = json.dumps({**record, "date": time.strftime("%Y-%m-%d")})
+    print(line, flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "a") as f:
+        f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+../sb3_ald/presets/vmpo_gtrxl_ppo_cpu.yml

@@ -1,0 +1,1 @@
+../sb3_ald/presets/vmpo_ppo_cpu.yml

@@ -1,0 +1,101 @@
+# ALD with PPO as the learner's objective (CPU preset; ald_cpu.yml is V-MPO's).
+# Each entry has the settings of the V-MPO file's entry for the env (envs, rollout, lambda, gamma, models,
+# rates) and PPO's own: learner_objective ppo, 10 passes over each batch in 2 minibatches of trajectories
+# (Pendulum: 4, over rollouts of 128 steps), clip 0.2, gradient norm 0.5. These are first picks from
+# single-seed probes (2026-12-21), not yet a study. from_preset(..., learner_objective="ppo") and
+# python -m sb3_ald.train -conf this file read them.
+
+
+CartPoleNoVel-v1:
+  policy: LstmPolicy
+  normalize: '{''norm_obs'': True, ''norm_reward'': False}'
+  n_envs: 8
+  n_timesteps: 100000.0
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.0005
+  distill_learning_rate: 0.001
+  vtrace_lambda: 0.8
+  gamma: 0.98
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+  learner_objective: ppo
+  n_minibatches: 2
+  clip_range: 0.2
+  max_grad_norm: 0.5
+
+PendulumNoVel-v1:
+  policy: LstmPolicy
+  normalize: '{''norm_obs'': True, ''norm_reward'': False}'
+  n_envs: 8
+  n_timesteps: 100000.0
+  n_steps: 128
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.0005
+  distill_learning_rate: 0.001
+  vtrace_lambda: 0.95
+  gamma: 0.9
+  target_update_interval: 10
+  max_grad_norm: 0.5
+  policy_kwargs:
+    lstm_hidden_size: 64
+    net_arch:
+      pi: [64]
+      vf: [64]
+    activation_fn: ReLU
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_kl_coef: 0.0
+  n_distill_workers: 1
+  target_dprl: 10.0
+  learner_objective: ppo
+  n_minibatches: 4
+  clip_range: 0.2
+
+popgym-RepeatPreviousEasy-v0:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: 100000.0
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.001
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+  learner_objective: ppo
+  n_minibatches: 2
+  clip_range: 0.2
+  max_grad_norm: 0.5
+
+default:
+  policy: LstmPolicy
+  n_envs: 8
+  n_timesteps: 100000.0
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.001
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+  learner_objective: ppo
+  n_minibatches: 2
+  clip_range: 0.2
+  max_grad_norm: 0.5
