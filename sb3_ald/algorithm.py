@@ -37,6 +37,7 @@ from sb3_ald.learning.objective import Objective
 from sb3_ald.learning.runner import Runner
 from sb3_ald.observations import check_observation_space
 from sb3_ald.policies import RecurrentSequencePolicy
+from sb3_ald.threads import AUTO, intra_op_threads, torch_threads
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="LearnerAlgorithm")
 
@@ -79,6 +80,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     n_actors: int
     max_actor_restarts: int
     actor_runtime: Any
+    torch_threads: int | str = AUTO  # what models saved before the setting existed load with
 
     def _make_objective(self) -> Objective:
         """The learner's objective, built once the models and the runner are."""
@@ -268,7 +270,8 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         callback.on_training_start(locals(), globals())
         assert self.env is not None
         try:
-            self._learn_loop(total_timesteps, callback, log_interval)
+            with torch_threads(self.intra_op_threads):
+                self._learn_loop(total_timesteps, callback, log_interval)
         except BaseException:
             _close_progress_bars(callback)  # else tqdm complains as the interpreter shuts down
             raise
@@ -388,6 +391,15 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def learner_model(self) -> RecurrentSequencePolicy:
         """The model V-MPO trains: the separate learner where there is one (ALD's), else the policy."""
         return self.policy if self.learner is None else self.learner
+
+    @property
+    def intra_op_threads(self) -> int:
+        """Torch's intra-op threads while ``learn()`` runs: ``torch_threads``, or for ``"auto"`` a share of
+        the cores between the threads that run torch at once (acting, the learner, the parts' workers)."""
+        if self.torch_threads != AUTO:
+            return int(self.torch_threads)
+        working = 1 + int(self.async_learner) + sum(part.n_threads for part in self.parts)
+        return intra_op_threads(working)
 
     @property
     def acting_version(self) -> int:

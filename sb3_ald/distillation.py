@@ -31,6 +31,9 @@ _INLINE_DPRL = 4.0
 class Part(Protocol):
     """What the algorithm shell runs beside its learner, through one ``learn()`` and its saves."""
 
+    #: threads of its own that run torch during ``learn()`` (the shell shares the cores between them)
+    n_threads: int
+
     def start(self) -> None:
         """Before the learner starts."""
 
@@ -94,6 +97,7 @@ class Distillation:
         assert isinstance(actor.optimizer, HogwildAdam), "the actor's optimizer must be a HogwildAdam"
         self.actor, self.learner, self.channel, self.params_lock = actor, learner, channel, params_lock
         self.actor_update_interval, self.inline, self.paced = actor_update_interval, inline, paced
+        self.n_threads = 0 if inline else n_workers
         self.replay = ReplayBuffer(replay_size, seed=seed)
         self.pacer = Pacer(_INLINE_DPRL if target_dprl is None and inline else target_dprl)
         self.lock = SharedExclusiveLock()  # workers apply under its shared side, snapshots take it whole

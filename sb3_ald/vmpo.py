@@ -46,6 +46,7 @@ from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wr
 from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.registry import register_envs
+from sb3_ald.threads import check_torch_threads
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
@@ -85,6 +86,7 @@ class VMPOArguments(TypedDict, total=False):
     n_minibatches: int
     async_learner: bool
     queue_size: int
+    torch_threads: int | str
     actors: str
     max_actor_restarts: int
     actor_runtime: str | RuntimeFactory
@@ -166,6 +168,10 @@ class VMPO(LearnerAlgorithm):
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
         False runs each update inline, deterministically for a fixed seed.
     :param queue_size: rollouts the learner queue holds before the actors wait.
+    :param torch_threads: torch's intra-op threads while ``learn()`` runs (restored after). ``"auto"``: one
+        per op unless the machine has more than twice as many cores as threads running torch at once (then
+        an equal share); on two cores one thread per op ran VMPO-LSTM 2.4x faster than torch's default of
+        one per core (:mod:`sb3_ald.threads`).
     :param actors: who steps the envs. ``"vecenv"``: the acting copy in the main process, batched over
         a VecEnv. ``"processes"``: ``n_envs`` actor processes (forkserver, else spawn), one env and one
         acting copy each, at batch 1. ``"ray"``: the same actors as Ray actors on the cluster that
@@ -234,6 +240,7 @@ class VMPO(LearnerAlgorithm):
         n_minibatches: int = 1,
         async_learner: bool = True,
         queue_size: int = 4,
+        torch_threads: int | str = "auto",
         actors: str = "vecenv",
         max_actor_restarts: int = 10,
         actor_runtime: str | RuntimeFactory = "auto",
@@ -269,6 +276,7 @@ class VMPO(LearnerAlgorithm):
                 f"n_minibatches must be at most batch_size ({batch_size}) trajectories, got {n_minibatches}"
             )
         check_positive("clip_range", clip_range)
+        check_torch_threads(torch_threads)
         check_fraction("gamma", gamma)
         check_fraction("vtrace_lambda", vtrace_lambda)
         check_fraction("top_fraction", top_fraction, allow_zero=False)
@@ -351,6 +359,7 @@ class VMPO(LearnerAlgorithm):
             self.n_minibatches = n_minibatches
             self.async_learner = async_learner
             self.queue_size = queue_size
+            self.torch_threads = torch_threads
             self.actors = actors
             self.max_actor_restarts = max_actor_restarts
             self.actor_runtime = actor_runtime

@@ -174,3 +174,31 @@ def test_the_main_jobs_default_output_folder_is_ignored_by_git():
         ["git", "check-ignore", "-q", "ald_run/ald_IMaze-9-v0.zip"], cwd=root, capture_output=True, timeout=60
     )
     assert done.returncode == 0, "python -m sb3_ald writes ald_run/ by default; .gitignore must hold it"
+
+
+@pytest.mark.parametrize(
+    ("working", "cores", "expected"),
+    [(1, 2, 1), (3, 2, 1), (2, 4, 1), (1, 8, 8), (3, 16, 5)],
+)
+def test_auto_torch_threads_give_each_op_one_thread_unless_cores_are_spare(working, cores, expected):
+    from sb3_ald.threads import intra_op_threads
+
+    assert intra_op_threads(working, cores) == expected
+
+
+def test_learn_runs_at_the_models_torch_threads_and_restores_the_callers():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Threads(BaseCallback):
+        def _on_step(self) -> bool:
+            self.seen = th.get_num_threads()
+            return True
+
+    before = th.get_num_threads()
+    model = VMPO("LstmPolicy", "IMaze-9-v0", n_envs=2, batch_size=2, vec_env_cls=DummyVecEnv, torch_threads=1)
+    seen = Threads()
+    model.learn(80, callback=seen)
+    assert seen.seen == 1 == model.intra_op_threads and th.get_num_threads() == before
+    model.close()
+    with pytest.raises(ValueError, match="torch_threads must be 'auto' or an int >= 1, got 0"):
+        VMPO("LstmPolicy", "IMaze-9-v0", n_envs=2, vec_env_cls=DummyVecEnv, torch_threads=0)
