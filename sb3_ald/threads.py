@@ -2,11 +2,12 @@
 
 Torch's default is one intra-op thread per core. The learner side here is many small ops (a rollout of a
 few hundred agent steps through a small GTrXL), and on two cores splitting each op over two threads costs
-more than it gains: side by side on an AMD EPYC with 2 cores, 30k env steps of CartPoleNoVel-v1's CPU entry
-took VMPO-LSTM 99 s with two intra-op threads and 42 s with one, ALD inline 206 s against 104 s
-(``experiments/results/threads``). The learner, the distill workers and the acting thread also run side by
-side, each wanting the cores. So ``"auto"`` gives each torch op one thread unless there are more than
-twice as many cores as threads working at once, and then an equal share of the cores.
+more than it gains: side by side on an AMD EPYC with 2 cores (``experiments/wallclock.py``, medians of 2),
+20k env steps of CartPoleNoVel-v1's CPU entry took ALD 148 s with two intra-op threads and 70 s with one,
+and VMPO-LSTM 65.5 s against 28.6 s (``experiments/results/wallclock``). The learner, the distill
+workers and the acting thread also run side by side, each wanting the cores. So ``"auto"`` gives each
+torch op one thread unless there are more than twice as many cores as threads working at once, and then
+an equal share of the cores.
 """
 
 from __future__ import annotations

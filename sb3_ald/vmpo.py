@@ -170,8 +170,8 @@ class VMPO(LearnerAlgorithm):
     :param queue_size: rollouts the learner queue holds before the actors wait.
     :param torch_threads: torch's intra-op threads while ``learn()`` runs (restored after). ``"auto"``: one
         per op unless the machine has more than twice as many cores as threads running torch at once (then
-        an equal share); on two cores one thread per op ran VMPO-LSTM 2.4x faster than torch's default of
-        one per core (:mod:`sb3_ald.threads`).
+        an equal share). On two cores one thread per op ran VMPO-LSTM 2.3x and ALD 2.1x faster than two
+        (:mod:`sb3_ald.threads`).
     :param actors: who steps the envs. ``"vecenv"``: the acting copy in the main process, batched over
         a VecEnv. ``"processes"``: ``n_envs`` actor processes (forkserver, else spawn), one env and one
         acting copy each, at batch 1. ``"ray"``: the same actors as Ray actors on the cluster that
