@@ -15,6 +15,7 @@ from sb3_ald.version import __version__
 
 if TYPE_CHECKING:
     from sb3_ald.ald import ALD
+    from sb3_ald.appo import APPO
     from sb3_ald.gtrxl import GTrXL, GTrXLMemory
     from sb3_ald.policies import (
         AsymmetricPolicy,
@@ -36,6 +37,7 @@ _POLICIES = (
 )
 _HOMES = {
     "ALD": "sb3_ald.ald",
+    "APPO": "sb3_ald.appo",
     "VMPO": "sb3_ald.vmpo",
     "GTrXL": "sb3_ald.gtrxl",
     "GTrXLMemory": "sb3_ald.gtrxl",
@@ -44,6 +46,7 @@ _HOMES = {
 
 __all__ = [
     "ALD",
+    "APPO",
     "VMPO",
     "AsymmetricPolicy",
     "CnnAsymmetricPolicy",

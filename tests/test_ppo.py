@@ -183,3 +183,27 @@ def test_dual_clip_bounds_a_negative_advantages_objective_by_hand():
     th.testing.assert_close(clipped_surrogate(log_probs, th.zeros(2), advantages, 0.2).loss, th.tensor(2.9))
     with pytest.raises(ValueError, match="dual_clip must be > 1"):
         clipped_surrogate(log_probs, th.zeros(2), advantages, 0.2, dual_clip=1.0)
+
+
+def test_appo_is_the_baselines_with_ppo_and_reads_right(tmp_path):
+    import inspect
+
+    from sb3_ald import APPO
+
+    model = APPO("GTrXLPolicy", "IMaze-9-v0", n_envs=2, n_steps=8, batch_size=2, vec_env_cls=DummyVecEnv,
+                 policy_kwargs=SMALL_GTRXL, seed=0, async_learner=False)  # fmt: skip
+    assert isinstance(model.objective, PPOObjective) and (model.n_epochs, model.n_minibatches) == (4, 2)
+    assert inspect.signature(APPO.__init__).parameters["learner_objective"].default == "ppo"
+    model.learn(16)
+    model.save(tmp_path / "appo.zip")
+    loaded = APPO.load(tmp_path / "appo.zip")
+    assert isinstance(loaded.objective, PPOObjective) and loaded.n_updates == model.n_updates
+    for m in (model, loaded):
+        m.close()
+    with pytest.raises(ValueError, match="APPO trains with learner_objective='ppo'"):
+        APPO("LstmPolicy", "IMaze-9-v0", n_envs=2, vec_env_cls=DummyVecEnv, learner_objective="vmpo")
+    preset = APPO.from_preset("cpu", "IMaze-9-v0", policy="GTrXLPolicy", n_envs=2)
+    assert type(preset.policy).__name__ == "GTrXLPolicy" and preset.learner_objective == "ppo"
+    preset.close()
+    with pytest.raises(ValueError, match="APPO has CPU presets only"):
+        APPO.from_preset("paper", "IMaze-9-v0")

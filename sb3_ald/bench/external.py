@@ -53,7 +53,7 @@ FAMILIES = {
     "ald": ("ALD", "ald", "LstmPolicy"),
     "ald-ppo": ("ALD", "ald_ppo", "LstmPolicy"),
     "vmpo-lstm": ("VMPO", "vmpo", "LstmPolicy"),
-    "gtrxl-ppo": ("VMPO", "vmpo_gtrxl_ppo", "GTrXLPolicy"),
+    "gtrxl-ppo": ("APPO", "vmpo_gtrxl_ppo", "GTrXLPolicy"),
 }
 BUDGETS = {
     "CartPoleNoVel-v1": 100_000,
