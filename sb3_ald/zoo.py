@@ -27,15 +27,23 @@ except ImportError as error:  # an extra: the base install is the user's package
 
 import sb3_ald  # noqa: F401  (registers the environments)
 from sb3_ald.ald import ALD
+from sb3_ald.appo import APPO
 from sb3_ald.preset import PRESETS
 from sb3_ald.registry import register_envs
 from sb3_ald.vmpo import VMPO
 
 EXPERIMENTS = PRESETS
+#: the preset each --algo reads without -conf (the paper's for V-MPO; PPO has CPU entries only)
+DEFAULT_CONFIGS = {
+    "ald": "ald.yml",
+    "vmpo": "vmpo.yml",
+    "appo": "vmpo_ppo_cpu.yml",
+    "ald_ppo": "ald_ppo_cpu.yml",
+}
 
 
 def register_algorithms() -> None:
-    rl_zoo3.utils.ALGOS.update(ald=ALD, vmpo=VMPO)
+    rl_zoo3.utils.ALGOS.update(ald=ALD, vmpo=VMPO, appo=APPO, ald_ppo=ALD)
     _register_samplers()
     _callback_frequencies_in_env_steps_with_a_pool()
 
@@ -48,11 +56,17 @@ def _register_samplers() -> None:
         convert_ald_params,
         convert_vmpo_params,
         sample_ald_params,
+        sample_ald_ppo_params,
+        sample_appo_params,
         sample_vmpo_params,
     )
 
-    opt.HYPERPARAMS_SAMPLER.update(ald=sample_ald_params, vmpo=sample_vmpo_params)
-    opt.HYPERPARAMS_CONVERTER.update(ald=convert_ald_params, vmpo=convert_vmpo_params)
+    opt.HYPERPARAMS_SAMPLER.update(
+        ald=sample_ald_params, vmpo=sample_vmpo_params, appo=sample_appo_params, ald_ppo=sample_ald_ppo_params
+    )
+    opt.HYPERPARAMS_CONVERTER.update(
+        ald=convert_ald_params, vmpo=convert_vmpo_params, appo=convert_vmpo_params, ald_ppo=convert_ald_params
+    )
 
 
 def _callback_frequencies_in_env_steps_with_a_pool() -> None:
@@ -83,8 +97,8 @@ def _with_default_config(argv: list[str]) -> list[str]:
     if any(a in ("-conf", "--conf-file") for a in argv) or "--algo" not in argv:
         return argv
     algo = argv[argv.index("--algo") + 1] if argv.index("--algo") + 1 < len(argv) else ""
-    config = EXPERIMENTS / f"{algo}.yml"
-    return [*argv, "-conf", str(config)] if algo in ("ald", "vmpo") and config.is_file() else argv
+    config = EXPERIMENTS / DEFAULT_CONFIGS.get(algo, "")
+    return [*argv, "-conf", str(config)] if algo in DEFAULT_CONFIGS and config.is_file() else argv
 
 
 def _register_env_package(argv: list[str]) -> None:

@@ -1,9 +1,10 @@
-"""Optuna samplers for ``python -m sb3_ald.train --algo ald|vmpo -optimize``, in rl-zoo3's sampler table.
+"""Optuna samplers for ``python -m sb3_ald.train --algo ald|vmpo|appo|ald_ppo -optimize``, in rl-zoo3's table.
 
 Each sampler suggests raw values (what the study records) and a converter turns them into constructor
 arguments, so rl-zoo3's report of the best trial reads like a preset entry. The ranges bracket the
 CPU presets: the small-budget settings (batches of one rollout, 10 epochs, lambda 0.8, duals at 1e-2)
-and the paper's (batch 64, one epoch, lambda 1, no entropy bonus).
+and the paper's (batch 64, one epoch, lambda 1, no entropy bonus). ``appo`` (the baselines with PPO) and
+``ald_ppo`` (ALD with PPO) sample PPO's own settings in place of V-MPO's: passes, minibatches, the clip.
 """
 
 from __future__ import annotations
@@ -35,6 +36,24 @@ def _suggest_vmpo(trial: optuna.Trial, n_actions: int) -> dict[str, Any]:
         "ent_coef": trial.suggest_categorical("ent_coef", [0.0, 1e-3, 1e-2]),
         "lstm_hidden_size": trial.suggest_categorical("lstm_hidden_size", [32, 64, 128]),
         # a hidden layer of this width before each head (net_arch), 0 for none (the paper's actor)
+        "head_layer": trial.suggest_categorical("head_layer", [0, 64]),
+    }
+
+
+def _suggest_ppo(trial: optuna.Trial) -> dict[str, Any]:
+    """PPO's ranges, around rl-zoo3's ppo_lstm entries (clip 0.1-0.3, up to 10 passes), over trajectories."""
+    return {
+        "learner_objective": "ppo",
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+        "n_steps": trial.suggest_categorical("n_steps", [20, 40, 128]),
+        "batch_size": trial.suggest_categorical("batch_size", [8, 16, 32]),
+        "n_epochs": trial.suggest_categorical("n_epochs", [1, 4, 10]),
+        "n_minibatches": trial.suggest_categorical("n_minibatches", [1, 2, 4, 8]),
+        "clip_range": trial.suggest_categorical("clip_range", [0.1, 0.2, 0.3]),
+        "vtrace_lambda": trial.suggest_categorical("vtrace_lambda", [0.8, 0.9, 0.95, 1.0]),
+        "ent_coef": trial.suggest_categorical("ent_coef", [0.0, 1e-3, 1e-2]),
+        "max_grad_norm": trial.suggest_categorical("max_grad_norm", [0.5, 1.0]),
+        "lstm_hidden_size": trial.suggest_categorical("lstm_hidden_size", [32, 64, 128]),
         "head_layer": trial.suggest_categorical("head_layer", [0, 64]),
     }
 
@@ -81,5 +100,24 @@ def sample_ald_params(
         distill_value_coef=trial.suggest_categorical("distill_value_coef", [0.0, 0.1, 1.0]),
         d_model=trial.suggest_categorical("d_model", [32, 64, 128]),
         n_layers=trial.suggest_categorical("n_layers", [1, 2, 4]),
+    )
+    return convert_ald_params(raw)
+
+
+def sample_appo_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict
+) -> dict[str, Any]:
+    return convert_vmpo_params(_suggest_ppo(trial))
+
+
+def sample_ald_ppo_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict
+) -> dict[str, Any]:
+    raw = _suggest_ppo(trial)
+    raw.update(
+        target_dprl=trial.suggest_categorical("target_dprl", [2.0, 5.0, 10.0, 20.0]),
+        actor_update_interval=trial.suggest_categorical("actor_update_interval", [1, 5, 10]),
+        d_model=trial.suggest_categorical("d_model", [32, 64, 128]),
+        n_layers=trial.suggest_categorical("n_layers", [1, 2]),
     )
     return convert_ald_params(raw)

@@ -264,3 +264,22 @@ def test_a_missing_env_package_is_named_with_its_extra(monkeypatch):
         _register_env_package(["--algo", "ald", "--env", "popgym-RepeatPreviousEasy-v0"])
     _register_env_package(["--algo", "ald", "--env", "IMaze-9-v0"])  # ours need nothing
     _register_env_package(["--algo", "ald", "--env"])  # rl-zoo3's own parser reports that one
+
+
+def test_the_ppo_samplers_suggest_ppos_own_settings_and_none_of_v_mpos():
+    optuna = pytest.importorskip("optuna")
+    from sb3_ald.zoo_samplers import sample_ald_ppo_params, sample_appo_params
+
+    ppo = {"learning_rate": 1e-3, "n_steps": 20, "batch_size": 8, "n_epochs": 4, "n_minibatches": 2,
+           "clip_range": 0.2, "vtrace_lambda": 0.8, "ent_coef": 0.0, "max_grad_norm": 0.5,
+           "lstm_hidden_size": 64, "head_layer": 0}  # fmt: skip
+    appo = sample_appo_params(optuna.trial.FixedTrial(ppo), 0, 8, {})
+    assert appo["learner_objective"] == "ppo" and appo["n_minibatches"] == 2 and appo["clip_range"] == 0.2
+    assert not {"eps_alpha", "eps_eta", "dual_learning_rate"} & appo.keys()
+    ald_only = {"target_dprl": 10.0, "actor_update_interval": 5, "d_model": 64, "n_layers": 1}
+    ald = sample_ald_ppo_params(optuna.trial.FixedTrial(ppo | ald_only), 0, 8, {})
+    assert ald["learner_objective"] == "ppo" and ald["learner_policy_kwargs"]["d_model"] == 64
+    assert ald["actor_update_interval"] == 5
+    from sb3_ald.zoo import DEFAULT_CONFIGS, EXPERIMENTS
+
+    assert all((EXPERIMENTS / name).is_file() for name in DEFAULT_CONFIGS.values())
