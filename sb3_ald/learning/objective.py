@@ -20,8 +20,8 @@ from torch import nn
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import DiagGaussian
 from sb3_ald.learning.step import GuardedStep
-from sb3_ald.losses import inverse_softplus, vmpo_loss, vtrace
-from sb3_ald.policies import RecurrentSequencePolicy
+from sb3_ald.losses import VTraceReturns, inverse_softplus, vmpo_loss, vtrace
+from sb3_ald.policies import RecurrentSequencePolicy, SequenceOutput
 from sb3_ald.stats import MetricMeans
 
 #: an extra loss term on the batch and the online model's logits [T, B, P]: (loss, what to log)
@@ -45,6 +45,50 @@ class ObjectiveLoss(NamedTuple):
     loss: th.Tensor
     value_targets: th.Tensor  # V-trace's v_s [T, B], which PopArt's statistics take
     stats: dict[str, float]
+
+
+class Evaluated(NamedTuple):
+    """The online model over a batch and V-trace's returns from its values: where every objective starts."""
+
+    out: SequenceOutput
+    target_logits: th.Tensor  # pi_T: the runner's target, else the behaviour policy's
+    target_log_probs: th.Tensor
+    behaviour_log_probs: th.Tensor
+    returns: VTraceReturns
+
+
+def evaluate(
+    model: RecurrentSequencePolicy,
+    batch: TrajectoryBatch,
+    state: Any,
+    gamma: float,
+    use_vtrace: bool,
+    vtrace_lambda: float,
+    rho_bar: float = 1.0,
+) -> Evaluated:
+    """The model from ``state`` over the batch, and V-trace's targets and advantages on its (unnormalised,
+    detached) values, with ``rho = min(rho_bar, pi_T / pi_A)`` (none without ``use_vtrace``)."""
+    steps, dist = batch.n_steps, model.action_dist
+    out = model.forward_sequence(batch.observations, batch.episode_starts, state)
+    target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
+    behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
+    target_log_probs = dist.log_prob(target_logits, batch.actions)
+    values = model.value_net.unnormalise(out.values.detach())
+    returns = vtrace(
+        behaviour_log_probs,
+        target_log_probs if use_vtrace else behaviour_log_probs,
+        batch.rewards,
+        values[:steps],
+        values[steps],
+        batch.terminations,
+        batch.truncations,
+        gamma,
+        truncation_values=batch.truncation_values,
+        rho_bar=rho_bar,
+        c_bar=rho_bar,
+        lambda_=vtrace_lambda,
+    )
+    return Evaluated(out, target_logits, target_log_probs, behaviour_log_probs, returns)
 
 
 class Objective(Protocol):
@@ -151,24 +195,9 @@ class VMPOObjective:
     def loss(self, batch: TrajectoryBatch) -> ObjectiveLoss:
         """V-MPO + value loss on one batch, with V-trace targets and PopArt-normalised advantages."""
         model, steps = self.model, batch.n_steps
-        popart = model.value_net
-        out = model.forward_sequence(batch.observations, batch.episode_starts, self.start_state(batch))
-        target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
-        dist = model.action_dist
-        behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
-        target_log_probs = dist.log_prob(target_logits, batch.actions)
-        values = popart.unnormalise(out.values.detach())
-        returns = vtrace(
-            behaviour_log_probs,
-            target_log_probs if self.use_vtrace else behaviour_log_probs,
-            batch.rewards,
-            values[:steps],
-            values[steps],
-            batch.terminations,
-            batch.truncations,
-            self.gamma,
-            truncation_values=batch.truncation_values,
-            lambda_=self.vtrace_lambda,
+        popart, dist = model.value_net, model.action_dist
+        out, target_logits, target_log_probs, behaviour_log_probs, returns = evaluate(
+            model, batch, self.start_state(batch), self.gamma, self.use_vtrace, self.vtrace_lambda
         )
         vmpo = vmpo_loss(
             dist,

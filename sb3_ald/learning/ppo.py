@@ -22,9 +22,9 @@ import torch as th
 
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import DiagGaussian
-from sb3_ald.learning.objective import LossTerm, ObjectiveLoss
+from sb3_ald.learning.objective import LossTerm, ObjectiveLoss, evaluate
 from sb3_ald.learning.step import GuardedStep
-from sb3_ald.losses import clipped_surrogate, vtrace
+from sb3_ald.losses import clipped_surrogate
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import MetricMeans
 
@@ -96,24 +96,9 @@ class PPOObjective:
         """The clipped surrogate + value loss - entropy bonus on a batch, with V-trace advantages."""
         model, steps, dist = self.model, batch.n_steps, self.model.action_dist
         popart = model.value_net
-        out = model.forward_sequence(batch.observations, batch.episode_starts, self.start_state(batch))
-        target_logits = batch.behaviour_logits if batch.target_logits is None else batch.target_logits
-        behaviour_log_probs = dist.log_prob(batch.behaviour_logits, batch.actions)
-        target_log_probs = dist.log_prob(target_logits, batch.actions)
-        values = popart.unnormalise(out.values.detach())
-        returns = vtrace(
-            behaviour_log_probs,
-            target_log_probs if self.use_vtrace else behaviour_log_probs,
-            batch.rewards,
-            values[:steps],
-            values[steps],
-            batch.terminations,
-            batch.truncations,
-            self.gamma,
-            truncation_values=batch.truncation_values,
-            rho_bar=self.rho_bar,
-            c_bar=self.rho_bar,
-            lambda_=self.vtrace_lambda,
+        state = self.start_state(batch)
+        out, _, target_log_probs, behaviour_log_probs, returns = evaluate(
+            model, batch, state, self.gamma, self.use_vtrace, self.vtrace_lambda, self.rho_bar
         )
         logits = out.logits[:steps]
         log_probs = dist.log_prob(logits, batch.actions)
