@@ -541,6 +541,7 @@ def test_ray_actors_carry_dict_observations_and_gaussian_actions(ray_cluster):
     assert worker_threads() == []
 
 
+@pytest.mark.slow
 def test_ray_actors_that_keep_failing_stop_learn_with_their_error(ray_cluster):
     model = make_vmpo(env=gym.make(FAILING_ID, fail_at=5), actors="ray", max_actor_restarts=1)
     with pytest.raises(ActorPoolError, match=r"(?s)max_actor_restarts=1.*FailingRecallEnv broke on purpose"):

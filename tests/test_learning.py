@@ -14,7 +14,7 @@ from sb3_ald.vmpo import VMPO
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
-@pytest.mark.parametrize("async_learner", [False, True])
+@pytest.mark.parametrize("async_learner", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_lstm_learns_to_recall_a_cue(async_learner):
     """A memoryless policy scores 0.5 here; 0.9 needs the LSTM to carry the cue over 6 steps."""
     env = make_vec_env(RecallEnv, n_envs=16, seed=0, vec_env_cls=DummyVecEnv, env_kwargs={"delay": 5})
@@ -26,7 +26,7 @@ def test_lstm_learns_to_recall_a_cue(async_learner):
 
 @pytest.mark.parametrize(
     "cls, preset, budget",
-    [(VMPO, "vmpo_cpu.yml", 30_000), (ALD, "ald_cpu.yml", 18_000)],
+    [(VMPO, "vmpo_cpu.yml", 30_000), pytest.param(ALD, "ald_cpu.yml", 18_000, marks=pytest.mark.slow)],
     ids=["vmpo", "ald"],
 )
 def test_the_small_budget_settings_recall_a_cue_in_far_fewer_env_steps(cls, preset, budget):

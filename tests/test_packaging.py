@@ -133,6 +133,7 @@ def test_the_wheel_has_the_license_py_typed_and_presets(wheel):
     assert "MIT License" in (ROOT / "LICENSE").read_text()
 
 
+@pytest.mark.slow
 def test_the_venv_sees_nothing_of_this_one(base):
     out = run(
         base,
@@ -144,6 +145,7 @@ def test_the_venv_sees_nothing_of_this_one(base):
     assert sys.prefix not in path and str(ROOT) not in path and found == "[]", out
 
 
+@pytest.mark.slow
 def test_the_installed_package_is_the_wheel_and_registers_the_envs_next_to_a_users_envs(base):
     out = run(
         base,
@@ -154,12 +156,14 @@ def test_the_installed_package_is_the_wheel_and_registers_the_envs_next_to_a_use
     assert "site-packages" in out and str(ROOT) not in out and "True" in out
 
 
+@pytest.mark.slow
 def test_the_main_job_runs_from_the_wheel(base):
     # 640 env steps cannot reach 0.9 success: the job says so, and exits with 1
     out = run(base, "-m", "sb3_ald", "--max-steps", "640", "--n-envs", "2", "--eval-episodes", "1", code=1)
     assert "did NOT reach" in out and "The deployed actor (numpy, no torch) succeeded in" in out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "command",
     [("sb3_ald.train", "--help"), ("sb3_ald.enjoy",), ("sb3_ald.record_video",)],
@@ -169,11 +173,13 @@ def test_the_rl_zoo3_commands_name_the_zoo_extra_without_it(base, command):
     assert_names_the_zoo_extra(python(base, "-m", *command))
 
 
+@pytest.mark.slow
 def test_a_preset_for_an_rl_zoo3_env_names_the_zoo_extra_without_it(base):
     done = python(base, "-c", "from sb3_ald import ALD; ALD.from_preset('cpu', 'CartPoleNoVel-v1')")
     assert_names_the_zoo_extra(done)
 
 
+@pytest.mark.slow
 def test_the_rl_zoo3_trainer_finds_the_presets_without_conf(zoo_installed):
     assert "--algo" in run(zoo_installed, "-m", "sb3_ald.train", "--help")
     run(

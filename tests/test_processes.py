@@ -9,7 +9,9 @@ from sb3_ald.processes import UNGUARDED_MESSAGE
 
 
 @pytest.mark.parametrize(
-    "arguments", ['n_envs=2', 'n_envs=2, actors="processes"'], ids=["SubprocVecEnv", "actor processes"]
+    "arguments",
+    [pytest.param("n_envs=2", marks=pytest.mark.slow), 'n_envs=2, actors="processes"'],
+    ids=["SubprocVecEnv", "actor processes"],
 )
 def test_a_script_without_the_main_guard_gets_one_error_that_says_what_to_do(tmp_path, arguments):
     script = tmp_path / "train.py"

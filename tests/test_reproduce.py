@@ -3,6 +3,7 @@
 import csv
 import json
 
+import pytest
 import torch as th
 from helpers import load_experiment
 
@@ -43,6 +44,7 @@ def test_reproduce_on_actor_processes_reports_the_pool_columns(tmp_path):
     assert "learner waits for distillation" in table and "GTrXL" in table
 
 
+@pytest.mark.slow
 def test_every_figure_runs_end_to_end_and_a_rerun_resumes(tmp_path, capsys):
     reproduce = load_experiment("reproduce")
     threads = th.get_num_threads()

@@ -72,6 +72,7 @@ def test_continue_training_from_a_saved_model(trained):
     assert (trained / "ald" / "IMaze-9-v0_2" / "IMaze-9-v0.zip").is_file()
 
 
+@pytest.mark.slow
 def test_record_video(trained):
     zoo(
         "record_video",
@@ -87,6 +88,7 @@ def test_record_video(trained):
     assert list((trained / "videos").glob("*.mp4"))
 
 
+@pytest.mark.slow
 def test_vmpo_baseline_in_subprocess_envs(tmp_path):
     conf = str(ROOT / "experiments" / "vmpo_gtrxl_cpu.yml")
     args = ["--algo", "vmpo", "--env", "IMaze-9-v0", "-conf", conf, "-n", "600", "-f", str(tmp_path)]
@@ -94,6 +96,7 @@ def test_vmpo_baseline_in_subprocess_envs(tmp_path):
     assert (tmp_path / "vmpo" / "IMaze-9-v0_1" / "IMaze-9-v0.zip").is_file()
 
 
+@pytest.mark.slow
 def test_train_runs_on_actor_processes_with_frequencies_in_env_steps(tmp_path):
     """`actors` is a hyperparameter like any other: rl-zoo3's n_envs envs become that many actors,
     and --eval-freq still counts env steps although on_step now runs once per env step."""
@@ -111,7 +114,7 @@ def test_train_runs_on_actor_processes_with_frequencies_in_env_steps(tmp_path):
     assert list(np.load(run / "evaluations.npz")["timesteps"]) == [1000, 2000, 3000]
 
 
-@pytest.mark.parametrize("algo", ["ald", "vmpo"])
+@pytest.mark.parametrize("algo", ["ald", pytest.param("vmpo", marks=pytest.mark.slow)])
 def test_train_falls_back_to_the_default_entry_for_any_env(algo, tmp_path):
     out = zoo("train", "--algo", algo, "--env", "CartPole-v1", "-n", "400", "-f", str(tmp_path), cwd=tmp_path)
     assert "Using 'default' hyperparameters" in out
