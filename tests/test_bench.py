@@ -53,9 +53,17 @@ def test_actor_bench_writes_its_table(tmp_path, capsys):
 
 def test_learner_distill_and_env_benches_report_positive_rates(tmp_path):
     out = tmp_path / "all.json"
-    main(["learner", "--seconds", "0.05", "--rounds", "1", "--out", str(out)])
-    learner = json.loads(out.read_text())["learner"]["median_sps"]
-    assert len(learner) == 6 and all(v > 0 for v in learner.values())
+    main(["learner", "--sizes", "entry", "--seconds", "0.05", "--rounds", "1", "--out", str(out)])
+    learner = json.loads(out.read_text())["learner"]
+    assert set(learner["median_sps"]) == {
+        "entry, this code: learner update",
+        "entry, this code: learner runner",
+    }
+    assert all(v > 0 for v in learner["median_sps"].values())
+    built = learner["built"]["this code"]["entry"]
+    assert built["samples"] == 8 * 20 and built["flops"]["update"] > built["flops"]["runner"] > 0
+    assert learner["matmul_flops_per_s"] > 0
+    assert "| entry | this code |" in out.with_suffix(".md").read_text()
     main(["distill", "--seconds", "0.2", "--rounds", "1", "--workers", "1", "2", "--out", str(out)])
     distill = json.loads(out.read_text())["distill"]["median_sps"]
     assert set(distill) == {"N_D = 1", "N_D = 2"} and all(v > 0 for v in distill.values())
@@ -146,7 +154,7 @@ def test_the_default_envs_step_in_subprocesses():
 #: each subcommand's options and the default its help shows (None: no default to show)
 SUBCOMMAND_OPTIONS = {
     "actor": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--out": None},
-    "learner": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--out": None},
+    "learner": {"--sizes": None, "--against": None, "--seconds": "2.0", "--rounds": "5", "--out": None},
     "distill": {
         "--env": "IMaze-9-v0",
         "--seconds": "2.0",
@@ -183,6 +191,7 @@ SUBCOMMAND_OPTIONS = {
         "--env": "IMaze-9-v0",
         "--seconds": "2.0",
         "--rounds": "5",
+        "--sizes": None,
         "--workers": "1 2 4 8",
         "--env-steps": "200000",
         "--actors": "8",
@@ -292,3 +301,24 @@ def test_no_product_module_imports_the_benchmark_harness():
         if found := harness_imports(path.read_text(), module):
             offenders[str(path.relative_to(ROOT))] = found
     assert offenders == {}
+
+
+def test_the_learner_bench_takes_older_code_from_a_git_ref(tmp_path):
+    from sb3_ald.bench.learner import ROOT, checkout, table
+
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    assert (checkout("HEAD", tmp_path) / "sb3_ald" / "__init__.py").is_file()
+    with pytest.raises(ValueError, match="--against needs a git ref"):
+        checkout("no-such-ref-anywhere", tmp_path / "none")
+    built = {"samples": 160, "flops": {"update": 10**9, "runner": 10**8}}
+    runs = {"update": [30.0, 10.0, 20.0], "runner": [100.0]}
+    result = {
+        "matmul_flops_per_s": 5e10,
+        "threads": 1,
+        "built": {"this code": {"entry": built}, "old": {"entry": built}},
+        "runs": {"this code": {"entry": runs}, "old": {"entry": {"update": [10.0], "runner": [50.0]}}},
+    }
+    text = table(result)
+    assert "| entry | this code | 20.0 | 3,200 | 100.0 | 1.000 | 50 | 40% |" in text
+    assert "- entry: updates 2.00x, runner passes 2.00x (this code / old)" in text

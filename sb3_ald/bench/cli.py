@@ -7,8 +7,10 @@
   ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy, per
   runtime of the exported LSTM actor (:mod:`sb3_ald.runtime`) and for sb3-contrib's RecurrentPPO;
   and the latency view: p50 / p99 microseconds of one acting step per runtime, without the env;
-- ``learner``: agent steps per second of the learner runner (inference) and of a learner update
-  (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size;
+- ``learner``: learner updates per second (the objective's gradient step on a real batch) and runner
+  passes per second, per GTrXL size (the public entry's, the paper's two), against the limit of their
+  FLOPs at the machine's dense-matmul rate, and with ``--against REF`` against the code at a git ref, in
+  one run (:mod:`sb3_ald.bench.learner`);
 - ``distill``: agent steps distilled per second by N_D threads on the shared actor;
 - ``envs``: raw env steps per second;
 - ``pool``: env steps per second that the main process takes from ``--actors`` LSTM actors at
@@ -41,8 +43,9 @@ from typing import Any
 import torch as th
 
 from sb3_ald.bench.external import ENVS, METHODS, bench_external
+from sb3_ald.bench.learner import SIZES, bench_learner, table
 from sb3_ald.bench.profile import bench_profile
-from sb3_ald.bench.throughput import bench_actors, bench_distill, bench_envs, bench_learner, bench_pool
+from sb3_ald.bench.throughput import bench_actors, bench_distill, bench_envs, bench_pool
 from sb3_ald.paper_envs import machine
 
 #: Every option a subcommand may take, with its default and help; a subcommand may set its own.
@@ -94,6 +97,14 @@ OPTIONS: dict[str, dict[str, Any]] = {
     },
     "--report": {"action": "store_true", "help": "tabulate the finished runs on disk, train nothing"},
     "--algo": {"choices": ["ald", "vmpo"], "default": "ald", "help": "the algorithm (default: %(default)s)"},
+    "--sizes": {
+        "nargs": "+",
+        "choices": list(SIZES),
+        "default": list(SIZES),
+        "metavar": "SIZE",
+        "help": f"learner sizes, of {', '.join(SIZES)} (default: all)",
+    },
+    "--against": {"metavar": "GIT_REF", "help": "also measure the code at this git ref, side by side"},
     "--learner-objective": {
         "choices": ["vmpo", "ppo"],
         "help": "the learner's objective (default: the preset entry's)",
@@ -116,7 +127,8 @@ SUBCOMMANDS = {
         "env steps/s of one actor at batch 1, per policy and runtime; step latencies", _FIGURES
     ),
     "learner": Subcommand(
-        "agent steps/s of the learner runner and of a learner update, per GTrXL size", _FIGURES
+        "learner updates/s and runner passes/s per GTrXL size, against their FLOPs limit and older code",
+        ("--sizes", "--against", "--seconds", "--rounds", "--out"),
     ),
     "distill": Subcommand(
         "agent steps distilled per second by N_D threads",
@@ -169,8 +181,9 @@ SUBCOMMANDS = {
     ),
     "all": Subcommand(
         "actor, learner, distill, envs and pool, in one run",
-        (*_FIGURES, "--workers", "--env-steps", "--actors"),
+        (*_FIGURES, "--sizes", "--workers", "--env-steps", "--actors"),
         {
+            "--sizes": {"help": "learner's sizes (default: all)"},
             "--workers": {"help": "distill's N_D values (default: 1 2 4 8)"},
             "--env-steps": {"help": "envs' steps per run (default: %(default)s)"},
             "--actors": {"help": "pool's actor processes (default: %(default)s)"},
@@ -219,7 +232,9 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(1)
     benches = {
         "actor": lambda: bench_actors(args.env, args.seconds, args.rounds),
-        "learner": lambda: bench_learner(args.env, args.seconds, args.rounds),
+        "learner": lambda: bench_learner(
+            args.sizes, args.seconds, args.rounds, getattr(args, "against", None)
+        ),
         "distill": lambda: bench_distill(args.env, args.seconds * args.rounds, args.workers),
         "envs": lambda: bench_envs(args.env_steps, args.rounds),
         "pool": lambda: bench_pool(args.env, args.seconds, args.rounds, args.actors),
@@ -231,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
         unit = {"actor": "env steps/s", "learner": "agent steps/s", "distill": "agent steps/s"}.get(
             name, "env steps/s"
         )
-        where = "the paper's envs" if name == "envs" else args.env
+        where = {"envs": "the paper's envs", "learner": "each size's env"}.get(name, getattr(args, "env", ""))
         print(f"{name} ({unit}, median of {args.rounds} rounds, 1 torch thread, {where})")
         for key, sps in results[name]["median_sps"].items():
             print(f"  {key:60s} {sps:>12,.0f}")
@@ -239,6 +254,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {key:60s} {ratio:>11.1f}x")
         for key, seconds in results[name].get("startup_s", {}).items():
             print(f"  {key + ' start-up (s)':60s} {seconds:>12.1f}")
+        if name == "learner":
+            print(table(results[name]))
         for key, latency in results[name].get("latency_us", {}).items():
             p50, p99 = latency["p50_us"], latency["p99_us"]
             print(f"  {key + ' step latency p50 / p99 (us)':60s} {p50:>5.1f} / {p99:.1f}")
@@ -247,6 +264,16 @@ def main(argv: list[str] | None = None) -> None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=2, default=str) + "\n")
         print(f"wrote {args.out}")
+        if "learner" in results:  # the table beside the figures
+            heading = f"Learner updates, {machine()}, {date.today().isoformat()}, `{_command(argv)}`"
+            args.out.with_suffix(".md").write_text(f"{heading}\n\n{table(results['learner'])}\n")
+
+
+def _command(argv: list[str] | None) -> str:
+    """The command line that ran, for the record."""
+    import sys
+
+    return " ".join(["python -m sb3_ald.bench", *(sys.argv[1:] if argv is None else argv)])
 
 
 def _report_startup(args: argparse.Namespace) -> None:

@@ -1,12 +1,11 @@
-"""The performance figures of ``python -m sb3_ald.bench {actor,learner,distill,envs,pool,all}``.
+"""The performance figures of ``python -m sb3_ald.bench {actor,distill,envs,pool}`` (``learner`` is
+:mod:`sb3_ald.bench.learner`'s).
 
 - ``actor``: env steps per second of one actor at batch size 1 (one env, one torch thread,
   ``predict`` + ``env.step`` in a loop, as each of the paper's actor processes runs), per policy, per
   runtime of the exported LSTM actor (:mod:`sb3_ald.runtime`) and for sb3-contrib's RecurrentPPO;
   and the latency view: p50 / p99 microseconds of one acting step per runtime, without the env
   (:func:`bench_actors`, :func:`runtime_latencies`);
-- ``learner``: agent steps per second of the learner runner (inference) and of a learner update
-  (forward, backward, Adam) on a batch of 64 trajectories of 20 steps, per GTrXL size (:func:`bench_learner`);
 - ``distill``: agent steps distilled per second by N_D threads on the shared actor (:func:`bench_distill`);
 - ``envs``: raw env steps per second of the paper's envs (:func:`bench_envs`);
 - ``pool``: env steps per second that the main process takes from actor processes at batch 1 on an actor
@@ -166,38 +165,6 @@ LEARNERS = {
         "mem_len": 32,
     },
 }
-
-
-def bench_learner(
-    env_id: str, seconds: float, rounds: int, batch_size: int = 64, n_steps: int = 20
-) -> dict[str, Any]:
-    env = gym.make(env_id)
-    runs: dict[str, list[float]] = {}
-    for name, kwargs in LEARNERS.items():
-        policy = GTrXLPolicy(env.observation_space, env.action_space, lambda _: 1e-4, **kwargs)
-        obs = th.rand(n_steps + 1, batch_size, *env.observation_space.shape)
-        starts = (th.rand(n_steps + 1, batch_size) < 0.02).float()
-        memory = policy.initial_state(batch_size)
-
-        def infer(
-            policy: GTrXLPolicy = policy, obs: th.Tensor = obs, starts: th.Tensor = starts, memory=memory
-        ) -> int:
-            with th.no_grad():
-                policy.forward_sequence(obs[:n_steps], starts[:n_steps], memory)
-            return n_steps * batch_size
-
-        def train(
-            policy: GTrXLPolicy = policy, obs: th.Tensor = obs, starts: th.Tensor = starts, memory=memory
-        ) -> int:
-            out = policy.forward_sequence(obs, starts, memory)
-            policy.optimizer.zero_grad()
-            (out.logits.logsumexp(-1).mean() + out.values.pow(2).mean()).backward()
-            policy.optimizer.step()
-            return n_steps * batch_size
-
-        for kind, work in (("runner inference", infer), ("learner update", train)):
-            runs[f"{name}: {kind}"] = [_timed_rate(work, seconds) for _ in range(rounds)]
-    return {"median_sps": {k: statistics.median(v) for k, v in runs.items()}, "runs_sps": runs}
 
 
 def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: int = 64) -> dict[str, Any]:
