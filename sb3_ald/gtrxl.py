@@ -9,6 +9,7 @@ attention cross an episode boundary.
 from typing import NamedTuple
 
 import torch as th
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -65,6 +66,18 @@ class GRUGate(nn.Module):
         return x + z * (h - x)
 
 
+def relative_shift(scores: th.Tensor) -> th.Tensor:
+    """Scores by distance ``[..., T, K]`` (``K - 1 .. 0``) to scores by key: ``out[..., t, k]`` is the score
+    of distance ``t + K - T - k``, where it is >= 0 (the rest is another row's, and masked).
+
+    Transformer-XL's shift: pad a column, read the rows one step off. Only views and one pad, so its
+    backward is one copy, where gathering each key's distance would scatter.
+    """
+    *lead, seg_len, n_keys = scores.shape
+    padded = F.pad(scores, (1, 0)).view(*lead, n_keys + 1, seg_len)
+    return padded[..., 1:, :].reshape(*lead, seg_len, n_keys)
+
+
 class GTrXLBlock(nn.Module):
     """
     One GTrXL layer with identity-map reordering: ``x = g1(x, relu(attn(LN(x))))``, then
@@ -98,15 +111,11 @@ class GTrXLBlock(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(d_model, mlp_dim), nn.ReLU(), nn.Linear(mlp_dim, d_model))
         self.mlp_gate = GRUGate(d_model, gate_bias)
 
-    def forward(
-        self, x: th.Tensor, memory: th.Tensor, pos_emb: th.Tensor, rel_index: th.Tensor, mask: th.Tensor
-    ) -> th.Tensor:
+    def forward(self, x: th.Tensor, memory: th.Tensor, pos_emb: th.Tensor, mask: th.Tensor) -> th.Tensor:
         """
         :param x: Segment inputs ``[T, B, d_model]``.
         :param memory: Memory of this layer ``[M, B, d_model]``.
-        :param pos_emb: Sinusoid embedding of the distances ``0 .. M+T-1``, ``[M+T, d_model]``.
-        :param rel_index: ``rel_index[b, h, t, k]`` = distance from query ``t`` to key ``k``
-            (clamped at 0 where masked), ``[B, n_heads, T, M+T]``.
+        :param pos_emb: Sinusoid embedding of the distances ``M+T-1 .. 0``, longest first, ``[M+T, d_model]``.
         :param mask: True where query ``t`` may attend to key ``k``, ``[B, 1, T, M+T]``.
         :return: Layer output ``[T, B, d_model]``.
         """
@@ -117,8 +126,8 @@ class GTrXLBlock(nn.Module):
         r = self.r_proj(pos_emb).view(-1, self.n_heads, self.head_dim)
 
         content = th.einsum("tbhd,kbhd->bhtk", q + self.u, k)
-        # Score of every query against every distance, then pick each key's distance.
-        position = th.einsum("tbhd,jhd->bhtj", q + self.v, r).gather(-1, rel_index)
+        # Score of every query against every distance, then each key's distance: a shift of each row
+        position = relative_shift(th.einsum("tbhd,jhd->bhtj", q + self.v, r))
         scores = ((content + position) * self.scale).masked_fill(~mask, float("-inf"))
         attn = th.einsum("bhtk,kbhd->tbhd", scores.softmax(dim=-1), v)
 
@@ -203,7 +212,7 @@ class GTrXL(nn.Module):
         :param episode_starts: ``[T, B]``, non-zero where the step is the first of a new episode.
         :return: Outputs ``[T, B, d_model]`` and the memory to pass to the next call.
         """
-        seg_len, batch_size, _ = x.shape
+        seg_len = x.shape[0]
         mem_slots = memory.states.shape[1]
         n_keys = mem_slots + seg_len
         device = x.device
@@ -215,15 +224,15 @@ class GTrXL(nn.Module):
         key_ids = th.cat((memory.valid.to(th.long) - 1, query_ids), dim=0)
         distance = (th.arange(seg_len, device=device) + mem_slots)[:, None] - th.arange(n_keys, device=device)
         mask = (query_ids.T[:, :, None] == key_ids.T[:, None, :]) & (distance >= 0)
-        rel_index = distance.clamp(min=0).expand(batch_size, self.n_heads, seg_len, n_keys)
-        phase = th.arange(n_keys, device=device, dtype=self.inv_freq.dtype)[:, None] * self.inv_freq
+        distances = th.arange(n_keys - 1, -1, -1, device=device, dtype=self.inv_freq.dtype)  # longest first
+        phase = distances[:, None] * self.inv_freq
         pos_emb = th.cat((phase.sin(), phase.cos()), dim=-1)[:, : self.d_model]
 
         hidden = self.input_proj(x)
         layer_inputs = []
         for layer, layer_memory in zip(self.layers, memory.states, strict=True):
             layer_inputs.append(hidden)
-            hidden = layer(hidden, layer_memory, pos_emb, rel_index, mask[:, None])
+            hidden = layer(hidden, layer_memory, pos_emb, mask[:, None])
 
         keep = slice(max(n_keys - self.mem_len, 0), n_keys)
         states = th.cat((memory.states, th.stack(layer_inputs)), dim=1)[:, keep].detach()

@@ -127,6 +127,19 @@ def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
     return state[0] * keep, state[1] * keep
 
 
+#: Adam's options that choose its implementation: a user who sets one keeps their choice
+_ADAM_IMPLEMENTATIONS = frozenset({"fused", "foreach", "capturable", "differentiable"})
+
+
+def fused_adam(optimizer_class: type[th.optim.Optimizer], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` with Adam's fused kernel unless they choose an implementation: one kernel for all the
+    parameters instead of about ten ops per parameter, which on CPU is where small models' updates go
+    (the CartPoleNoVel entry's GTrXL, 27 tensors: 2.8 ms per Adam step, 0.6 ms fused)."""
+    if optimizer_class is th.optim.Adam and not _ADAM_IMPLEMENTATIONS & kwargs.keys():
+        return {**kwargs, "fused": True}
+    return kwargs
+
+
 def head_layers(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, list[int]]:
     """SB3's ``net_arch`` as the hidden widths before each head: ``{"pi": [...], "vf": [...]}``."""
     if net_arch is None:
@@ -239,7 +252,9 @@ class RecurrentSequencePolicy(BasePolicy):
         self.value_mlp: nn.Sequential | None
         self.value_net: PopArt
         self._build()
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self.optimizer_class(
+            self.parameters(), lr=lr_schedule(1), **fused_adam(self.optimizer_class, self.optimizer_kwargs)
+        )
 
     def _build(self) -> None:
         raise NotImplementedError

@@ -6,6 +6,9 @@ keys, which are clocks, left out), its parameters (``get_parameters``: models, o
 actions on a fixed stretch of observations. A refactor of the learner keeps these. Record them with
 ``python tests/golden.py`` (before the refactor; it also saves two of the models, which later code must
 load and act with as they did); ``python tests/golden.py --check`` and tests/test_golden.py compare.
+A change that moves floats (a fused kernel, another summation order) re-records the runs alone with
+``python tests/golden.py --runs`` once a fixed batch shows it computes the same to float tolerance
+(tests/test_learner_fixed_batch.py); the saved models and what they did stay.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from sb3_ald.paper_envs import machine
 
 DATA = Path(__file__).resolve().parent / "data"
 GOLDEN = DATA / "golden.pt"
+# what the saved models held (parameters) and did (actions) when they were saved: they must load and act so
+SAVED_GOLDEN = DATA / "golden_saved.pt"
 RECORDED_ON = DATA / "golden.json"  # the machine and torch that recorded it: bit for bit holds only there
 SAVED = {"ald": DATA / "ald_2026-12-21.zip", "vmpo-lstm": DATA / "vmpo_2026-12-21.zip"}  # saved by that main
 SMALL_GTRXL = {"d_model": 32, "n_layers": 1, "n_heads": 2, "head_dim": 16, "mem_len": 16}
@@ -110,8 +115,15 @@ if __name__ == "__main__":
         for name in RUNS:
             difference, where = max_difference(run(name), golden[name])
             print(f"{name}: max |difference| {difference:.3g} at {where}")
+    elif "--runs" in sys.argv:
+        th.save({name: run(name) for name in RUNS}, GOLDEN)
+        RECORDED_ON.write_text(json.dumps(recording_machine(), indent=1) + "\n")
+        print(f"re-recorded the runs in {GOLDEN}; the saved models and {SAVED_GOLDEN} stay")
     else:
         DATA.mkdir(exist_ok=True)
-        th.save({name: run(name, SAVED.get(name)) for name in RUNS}, GOLDEN)
+        runs = {name: run(name, SAVED.get(name)) for name in RUNS}
+        th.save(runs, GOLDEN)
+        saved = {name: {key: runs[name][key] for key in ("parameters", "actions")} for name in SAVED}
+        th.save(saved, SAVED_GOLDEN)
         RECORDED_ON.write_text(json.dumps(recording_machine(), indent=1) + "\n")
         print(f"recorded {GOLDEN} ({GOLDEN.stat().st_size:,} bytes)")

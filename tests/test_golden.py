@@ -14,6 +14,7 @@ from golden import (
     ROLLOUTS,
     RUNS,
     SAVED,
+    SAVED_GOLDEN,
     fixed_stretch_actions,
     max_difference,
     recording_machine,
@@ -44,9 +45,10 @@ def test_a_few_synchronous_updates_compute_what_they_computed_before(name, golde
 
 
 @pytest.mark.parametrize("name", SAVED)
-def test_a_model_saved_before_loads_and_acts_as_it_did(name, golden):
+def test_a_model_saved_before_loads_and_acts_as_it_did(name):
+    saved = th.load(SAVED_GOLDEN, weights_only=False)[name]
     cls = ALD if name == "ald" else VMPO
     model = cls.load(SAVED[name], device="cpu")
-    difference, where = max_difference(model.get_parameters(), golden[name]["parameters"])
+    difference, where = max_difference(model.get_parameters(), saved["parameters"])
     assert difference == 0.0, f"{where} changed in loading"
-    np.testing.assert_array_equal(fixed_stretch_actions(model), golden[name]["actions"])
+    np.testing.assert_array_equal(fixed_stretch_actions(model), saved["actions"])

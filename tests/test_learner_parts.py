@@ -11,6 +11,7 @@ from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.channel import ParameterChannel
 from sb3_ald.learning.objective import VMPOObjective
 from sb3_ald.learning.runner import Runner
+from sb3_ald.learning.step import GuardedStep
 from sb3_ald.policies import GTrXLPolicy, LstmPolicy
 
 OBS, ACTIONS = spaces.Box(0.0, 1.0, (5,), np.float32), spaces.Discrete(3)
@@ -172,6 +173,30 @@ def test_a_non_finite_batch_is_skipped_and_counted():
     assert all(th.equal(b, p) for b, p in zip(before, model.parameters(), strict=True))
 
 
+@pytest.mark.parametrize("max_grad_norm", [None, 0.5])
+def test_one_non_finite_gradient_skips_the_step_with_or_without_clipping(max_grad_norm):
+    """Clipping's norm vouches for the model's gradients when it is finite; when it is not, each is looked
+    at, and a finite loss with one infinite gradient is still skipped."""
+    model, runner = learner(), Runner(learner(1), whole_state=True)
+    runner.reset(2)
+    batch = runner.prepare(rollout())
+    step = GuardedStep(model, max_grad_norm)
+    rates = [(model.optimizer, 1e-3)]
+    before = [p.detach().clone() for p in model.parameters()]
+
+    def forward():
+        return model.forward_sequence(batch.observations, batch.episode_starts, batch.learner_state)
+
+    hook = model.action_net.bias.register_hook(lambda grad: grad + float("inf"))
+    out = forward()
+    assert step.apply(out.values.mean() + out.logits.mean(), {}, rates, batch, batch.rewards, None) is False
+    assert step.skipped == 1
+    assert all(th.equal(b, p) for b, p in zip(before, model.parameters(), strict=True))
+    finite = forward().values.mean()
+    hook.remove()
+    assert step.apply(finite, {}, rates, batch, batch.rewards, None) is True
+
+
 def test_the_channel_numbers_publishes_and_a_refresh_loads_only_another_version():
     channel = ParameterChannel()
     source, copy = LstmPolicy(OBS, ACTIONS, lambda _: 1e-3), LstmPolicy(OBS, ACTIONS, lambda _: 1e-3)
@@ -185,6 +210,7 @@ def test_the_channel_numbers_publishes_and_a_refresh_loads_only_another_version(
     assert channel.refresh(copy, 1) == 1  # the version it holds: nothing loaded
     assert not th.equal(copy.action_net.weight, source.action_net.weight)
     versions = []
+
     def publish() -> None:
         versions.append(channel.publish(source.state_dict))
 
