@@ -61,9 +61,16 @@ class NonFiniteError(FloatingPointError):
 
 
 def all_finite(tensors: list[th.Tensor | None]) -> bool:
-    """Whether every value of every tensor is finite (None entries, unused parameters, are skipped)."""
+    """Whether every value of every tensor is finite (None entries, unused parameters, are skipped).
+
+    One norm over them all answers when it is finite (a NaN or an infinity makes it not): a few kernels
+    instead of three ops per tensor, which for a learner's 30 gradients cost as much as its Adam step.
+    Only a norm that is not finite, which huge finite values can also give, looks at each tensor.
+    """
     present = [t for t in tensors if t is not None]
-    return bool(th.stack([th.isfinite(t).all() for t in present]).all()) if present else True
+    if not present or math.isfinite(th.nn.utils.get_total_norm(present).item()):
+        return True
+    return bool(th.stack([th.isfinite(t).all() for t in present]).all())
 
 
 def inverse_softplus(x: float) -> float:

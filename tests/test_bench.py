@@ -320,5 +320,5 @@ def test_the_learner_bench_takes_older_code_from_a_git_ref(tmp_path):
         "runs": {"this code": {"entry": runs}, "old": {"entry": {"update": [10.0], "runner": [50.0]}}},
     }
     text = table(result)
-    assert "| entry | this code | 20.0 | 3,200 | 100.0 | 1.000 | 50 | 40% |" in text
+    assert "| entry | this code | 20 | 3,200 | 100 | 1 | 50 | 40% |" in text
     assert "- entry: updates 2.00x, runner passes 2.00x (this code / old)" in text

@@ -6,6 +6,7 @@ import torch.nn.functional as F
 
 from sb3_ald.distributions import Categorical, DiagGaussian
 from sb3_ald.losses import (
+    all_finite,
     categorical_kl,
     inverse_softplus,
     value_distillation_loss,
@@ -507,3 +508,14 @@ def test_value_distillation_loss():
     assert math.isclose(masked.item(), 0.5, rel_tol=1e-6)
     with pytest.raises(ValueError, match="teacher_values"):
         value_distillation_loss(student, teacher[:2])
+
+
+def test_all_finite_sees_one_nan_or_infinity_among_many_and_is_not_fooled_by_huge_finite_values():
+    tensors = [th.randn(64, 64) for _ in range(20)] + [th.tensor(0.5), None]
+    assert all_finite(tensors) and all_finite([]) and all_finite([None])
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        broken = [t.clone() if t is not None else None for t in tensors]
+        broken[7][3, 5] = bad
+        assert not all_finite(broken), bad
+    huge = [th.full((8,), 1e30), th.tensor(-3e38)]  # their norm overflows float32; every value is finite
+    assert all_finite(huge)

@@ -89,11 +89,12 @@ class _Size:
         return counts
 
 
-def _rate(work: Any, seconds: float) -> float:
-    """Calls of ``work`` per second over about ``seconds`` (after one warm-up call)."""
+def _rate(work: Any, seconds: float, least: int = 5) -> float:
+    """Calls of ``work`` per second over about ``seconds``, and over ``least`` calls at least (a paper-sized
+    update takes about a second), after one warm-up call."""
     work()
     calls, began = 0, time.perf_counter()
-    while (elapsed := time.perf_counter() - began) < seconds:
+    while (elapsed := time.perf_counter() - began) < seconds or calls < least:
         work()
         calls += 1
     return calls / elapsed
@@ -243,8 +244,8 @@ def table(result: dict[str, Any]) -> str:
             flops = built["flops"]["update"]
             limit = result["matmul_flops_per_s"] / flops
             lines.append(
-                f"| {size} | {code} | {updates:.1f} | {updates * built['samples']:,.0f} | {runner:.1f} | "
-                f"{flops / 1e9:.3f} | {limit:.0f} | {updates / limit:.0%} |"
+                f"| {size} | {code} | {updates:.3g} | {updates * built['samples']:,.0f} | {runner:.3g} | "
+                f"{flops / 1e9:.3g} | {limit:.3g} | {updates / limit:.0%} |"
             )
         if len(codes) == 2:
             new, old = (result["runs"][code][size] for code in codes)

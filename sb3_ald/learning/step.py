@@ -9,7 +9,6 @@ half-updated model.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from typing import Any
@@ -68,16 +67,11 @@ class GuardedStep:
                 group["lr"] = rate
             optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.max_grad_norm is not None:
+            stats["train/grad_norm"] = nn.utils.clip_grad_norm_(model.parameters(), self.max_grad_norm).item()
         groups = [group for optimizer, _ in optimizers for group in optimizer.param_groups]
         params = [p for group in groups for p in group["params"]]
-        known_finite: list[th.Tensor] = []  # the model's gradients, when their norm shows them finite
-        if self.max_grad_norm is not None:
-            model_params = list(model.parameters())
-            norm = nn.utils.clip_grad_norm_(model_params, self.max_grad_norm).item()
-            stats["train/grad_norm"] = norm
-            if math.isfinite(norm):  # a finite norm has only finite terms: no need to look at each one
-                known_finite = model_params
-        if not self._finite(loss, params, known_finite, checked_targets, batch, stats):
+        if not self._finite(loss, params, checked_targets, batch, stats):
             return False
         with self.lock:
             for optimizer, _ in optimizers:
@@ -103,17 +97,16 @@ class GuardedStep:
         self,
         loss: th.Tensor,
         params: list[th.Tensor],
-        known_finite: list[th.Tensor],
         value_targets: th.Tensor,
         batch: TrajectoryBatch,
         stats: dict[str, float],
     ) -> bool:
-        """Whether the loss, the gradients (but those of ``known_finite``) and PopArt's next statistics are
-        finite; else the step is skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training
-        stops with the batch's statistics."""
-        known = {id(p) for p in known_finite}
-        grads = [p.grad for p in params if id(p) not in known]
-        if all_finite([loss, *grads]) and self.model.value_net.update_stays_finite(value_targets):
+        """Whether the loss, the gradients and PopArt's next statistics are finite; else the step is
+        skipped and counted, and after ``MAX_SKIPPED_IN_A_ROW`` in a row training stops with the
+        batch's statistics."""
+        if all_finite([loss, *(p.grad for p in params)]) and self.model.value_net.update_stays_finite(
+            value_targets
+        ):
             self._skipped_in_a_row = 0
             return True
         self.skipped += 1
