@@ -1,12 +1,12 @@
-"""Does ``torch.compile`` pay for the learner on CPU? Seconds to compile, and ms per learner step before and after.
+"""Does ``torch.compile`` pay for the learner on CPU? Seconds to compile; ms per learner step, both ways.
 
     python experiments/learner_compile.py [--env CartPoleNoVel-v1] [--steps 40] [--rounds 5]
 
-The model is the env's ALD CPU entry (``from_preset("cpu", env)``) with one prepared batch (one rollout through
-the runner); a learner step is ``model.objective.step`` (loss, backward, the guard, Adam). The GTrXL's forward
-is compiled (inductor, which needs a C++ compiler), the rest of the step stays eager: the loss and the optimizer
-are many Python-level pieces with ``.item()`` logging that would break the graph anyway. Medians of the rounds,
-one torch thread; the result goes to experiments/results/learner/compile.json.
+The model is the env's ALD CPU entry (``from_preset("cpu", env)``) with one prepared batch (one rollout
+through the runner); a learner step is ``model.objective.step`` (loss, backward, the guard, Adam). The GTrXL's
+forward is compiled (inductor, which needs a C++ compiler), the rest of the step stays eager: the loss and the
+optimizer are many Python-level pieces with ``.item()`` logging that would break the graph anyway. Medians of
+the rounds, one torch thread; the result goes to experiments/results/learner/compile.json.
 """
 
 from __future__ import annotations
