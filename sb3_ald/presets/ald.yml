@@ -83,6 +83,9 @@ MetaFetch-4-v0:
 # targets, the duals at lr 1e-2; LSTM 64 actor, DpRL 10. The learner is a one-layer GTrXL of width 128 at lr
 # 5e-4 (the actor distils at 1e-3): 383 / 286 / 487 in 3 seeds, where the two-layer GTrXL of 64 at 1e-3 scored
 # 351 / 298 / 371 (experiments/results/external/external.md; the sweep in CartPoleNoVel-v1_diagnosis.jsonl).
+# Distill steps of 32 trajectories (the same DpRL in a quarter of the steps, each 1.5x the cost of one of 8):
+# 20k env steps in 21.5 s against 32.2 s, 1.61x VMPO-LSTM's wall-clock against 2.40x, side by side; returns at
+# 100k 482 / 295 / 166 against 125 / 382 / 259 with 8, the same code (experiments/results/wallclock/distill-batch).
 CartPoleNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -101,6 +104,7 @@ CartPoleNoVel-v1:
   learner_policy: GTrXLPolicy
   learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
   n_distill_workers: 1
+  distill_batch_size: 32
   target_dprl: 10.0
 
 # rl-zoo3's PendulumNoVel-v1 (Pendulum without its angular velocity; continuous actions), observations
