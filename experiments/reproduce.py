@@ -661,7 +661,7 @@ def main(argv: list[str] | None = None) -> None:
         import ray
 
         if not ray.is_initialized():
-            ray.init(include_dashboard=False)  # a local cluster of this machine's CPUs
+            ray.init(address="local", include_dashboard=False)  # a local cluster of this machine's CPUs
     pool = "" if args.actors == "vecenv" else f"-{args.actors}"
     steps = args.steps
     for figure, number in jobs:

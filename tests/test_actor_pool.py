@@ -498,6 +498,7 @@ def ray_cluster():
     # Ray's workers import the test envs' module too
     tests = str(Path(__file__).resolve().parent)
     ray.init(
+        address="local",  # a new cluster, whatever /tmp/ray remembers of an earlier one
         num_cpus=2,
         include_dashboard=False,
         log_to_driver=False,

@@ -154,17 +154,8 @@ def _timed_rate(work: Callable[[], int], seconds: float) -> float:
     return items / (time.perf_counter() - began)
 
 
-LEARNERS = {
-    "GTrXL d 256, 2 layers (paper, I-Maze 9)": {"n_layers": 2},
-    "GTrXL d 256, 4 layers (paper, I-Maze 15, Meta-Fetch)": {"n_layers": 4},
-    "GTrXL d 64, 2 layers (CPU preset)": {
-        "d_model": 64,
-        "n_layers": 2,
-        "n_heads": 4,
-        "head_dim": 16,
-        "mem_len": 32,
-    },
-}
+#: the learner distillation learns from: the CPU preset's GTrXL (d 64, 2 layers)
+DISTILL_LEARNER = {"d_model": 64, "n_layers": 2, "n_heads": 4, "head_dim": 16, "mem_len": 32}
 
 
 def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: int = 64) -> dict[str, Any]:
@@ -180,7 +171,7 @@ def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: i
             batch_size=batch_size,
             n_steps=20,
             seed=0,
-            learner_policy_kwargs=LEARNERS["GTrXL d 64, 2 layers (CPU preset)"],
+            learner_policy_kwargs=DISTILL_LEARNER,
             target_dprl=None,
         )
         model.learn(batch_size * 20 * 2)  # fills the replay with real trajectories and runner targets
@@ -223,7 +214,7 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
         if not ray.is_initialized():
             # Ray nices its workers (15): on a busy machine they would starve, which is not the engine
             os.environ.setdefault("RAY_worker_niceness", "0")
-            ray.init(include_dashboard=False, log_to_driver=False)  # this machine's CPUs
+            ray.init(address="local", include_dashboard=False, log_to_driver=False)  # this machine's CPUs
             started_ray = True
         kinds["ray"] = RayActorPool
     start_method_server()
