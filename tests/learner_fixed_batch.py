@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from golden import COMMON  # the golden runs' settings: a few small synchronous updates
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -20,8 +21,6 @@ from sb3_ald import ALD, VMPO
 
 FIXED = Path(__file__).resolve().parent / "data" / "learner_fixed_batch.pt"
 SMALL_GTRXL = {"d_model": 32, "n_layers": 2, "n_heads": 2, "head_dim": 16, "mem_len": 16}
-COMMON = {"n_steps": 8, "batch_size": 4, "n_epochs": 2, "learning_rate": 1e-3, "seed": 0}
-COMMON["async_learner"] = False
 RUNS: dict[str, tuple[type, str, dict[str, Any]]] = {
     "ald": (ALD, "LstmPolicy", {"learner_policy_kwargs": SMALL_GTRXL}),
     "ald-ppo": (ALD, "LstmPolicy", {"learner_policy_kwargs": SMALL_GTRXL, "learner_objective": "ppo"}),

@@ -30,7 +30,7 @@ def test_the_objective_computes_on_a_fixed_batch_what_it_computed_before(name, f
     assert set(got["grads"]) == set(want["grads"])
     for key in ("loss", "stats", "value_targets", "logits", "values", "grads"):
         difference, where = max_difference(got[key], want[key])
-        scale = max(max_difference(want[key], th.zeros(()) if key == "loss" else _zeros(want[key]))[0], 1.0)
+        scale = max(max_difference(want[key], _zeros(want[key]))[0], 1.0)
         assert difference <= RELATIVE * scale, f"{name}: {key}{where} differs by {difference:.3g}"
 
 
