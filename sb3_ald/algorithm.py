@@ -80,6 +80,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     n_actors: int
     max_actor_restarts: int
     actor_runtime: Any
+    ray_actor_options: dict[str, Any] | None = None  # what models saved before the setting existed load with
     torch_threads: int | str = AUTO  # what models saved before the setting existed load with
 
     def _make_objective(self) -> Objective:
@@ -120,6 +121,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self._actor_spec,
             self.max_actor_restarts,
             self.seed,
+            self.ray_actor_options,
         )
         self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
 
@@ -461,6 +463,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         for part in self.parts:
             part.record(self.logger)
         super().dump_logs(iteration)
+
 
 def _with_suffix(path: str | Path) -> Path:
     path = Path(path)

@@ -14,18 +14,19 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import time
-from collections import deque
+from collections import Counter, deque
 from typing import Any
 
 import torch as th
 
 from sb3_ald.actor import ActorFailure, ActorLoop, ActorSpec, Trajectory
-from sb3_ald.actor_pool import ActorPool
+from sb3_ald.actor_pool import ActorPool, ActorPoolError
 
 _IN_FLIGHT = 2
-_TRAJECTORIES_PER_CALL = 4  # each call costs the driver about a millisecond
+TRAJECTORIES_PER_CALL = 4  # each call costs the driver about a millisecond
 _STOP_TIMEOUT_S = 10.0
 _CLOSE_TIMEOUT_S = 10.0
+_UNPLACED_S = 5.0  # how long nothing may arrive before the pool asks whether a node can host an actor
 _INSTALL_HINT = "actors='ray' needs Ray, which is the optional extra sb3-ald[ray]: pip install 'sb3-ald[ray]'"
 
 
@@ -35,6 +36,11 @@ def check_ray_installed() -> None:
         raise ImportError(_INSTALL_HINT)
 
 
+def payload(params: dict[str, th.Tensor]) -> dict[str, Any]:
+    """What one parameter publish puts in Ray's object store: the state dict as numpy arrays."""
+    return {k: v.detach().cpu().numpy() for k, v in params.items()}
+
+
 class RayActor:
     """The body of a Ray actor (made remote by the pool, so this module imports without Ray)."""
 
@@ -42,6 +48,12 @@ class RayActor:
         th.set_num_threads(1)  # the paper's actors are single-threaded processes
         self.actor = ActorLoop(spec, actor_id, seed, incarnation)
         self._closed = False
+
+    def node_id(self) -> str:
+        """The id of the Ray node this actor runs on."""
+        import ray
+
+        return ray.get_runtime_context().get_node_id()
 
     def rollout(self, params: list[Any], version: int, count: int) -> list[Trajectory | ActorFailure]:
         """``count`` trajectories, or those before a failure and then the failure."""
@@ -69,9 +81,29 @@ class RayActor:
 class RayActorPool(ActorPool):
     """Actors as Ray actors on the connected cluster (``ray.init()`` by the user, or ``address="auto"``).
 
-    Each actor asks for ``min(1, cluster CPUs / n_actors)`` CPUs, so every actor fits on a small
-    cluster (a whole CPU each would deadlock a 2-CPU one).
+    Unless ``options`` name a ``scheduling_strategy``, the pool places the actors itself, evenly: each
+    goes to the host (a live node with a CPU and the ``resources`` the options name) that holds the
+    fewest of them, pinned there, and reserves no CPU unless ``num_cpus`` says. Ray's own ``"SPREAD"``
+    is best-effort (3 / 1 over two nodes, seen), and a CPU reserved per actor would leave no room for
+    the replacements of a lost node's actors on the nodes that remain, or for more actors than a
+    labelled node has CPUs (Ray reserves one per actor once any resource is named). An actor whose node
+    is lost dies with it and is replaced on the hosts that remain; when no host is left, :meth:`next`
+    raises rather than wait.
+
+    :param options: Ray's actor options of each actor, such as ``resources`` (None: none).
     """
+
+    def __init__(
+        self,
+        spec: ActorSpec,
+        n_actors: int,
+        max_restarts: int,
+        seed: int | None,
+        options: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(spec, n_actors, max_restarts, seed)
+        self.options = dict(options or {})
+        self._hostless = False  # set once no live node can host an actor
 
     def start(self, params: dict[str, th.Tensor], version: int) -> None:
         import ray
@@ -84,9 +116,14 @@ class RayActorPool(ActorPool):
                     "actors='ray' needs a Ray cluster: call ray.init() before learn(), or start one with "
                     "`ray start --head`"
                 ) from error
-        cpus = float(ray.cluster_resources().get("CPU", 1.0))
-        self._remote = ray.remote(num_cpus=min(1.0, cpus / self.n_actors), max_restarts=0)(RayActor)
+        self._remote = ray.remote(RayActor)
+        # what a host has: a CPU at least (or the CPUs each actor reserves) and the resources named
+        cpus = float(self.options.get("num_cpus") or 1.0)
+        self._demand = {"CPU": cpus, **self.options.get("resources", {})}
+        self._waiting_since = time.monotonic()
         self._handles: list[Any] = [None] * self.n_actors
+        self._nodes: list[str | None] = [None] * self.n_actors  # the node each actor was sent to
+        self._hostless = False
         self._in_flight: dict[Any, tuple[int, int]] = {}  # call -> (actor id, incarnation)
         self._ready: deque[Trajectory] = deque()
         self.publish(params, version)
@@ -96,7 +133,7 @@ class RayActorPool(ActorPool):
     def publish(self, params: dict[str, th.Tensor], version: int) -> None:
         import ray
 
-        self._params = [ray.put({k: v.detach().cpu().numpy() for k, v in params.items()})]
+        self._params = [ray.put(payload(params))]
         self._version = version
 
     def _replace(self, actor_id: int) -> None:
@@ -104,14 +141,42 @@ class RayActorPool(ActorPool):
 
         if self._handles[actor_id] is not None:
             ray.kill(self._handles[actor_id], no_restart=True)
-        self._handles[actor_id] = self._remote.remote(
+        options = {"max_restarts": 0, **self.options, **self._spread(actor_id)}
+        self._handles[actor_id] = self._remote.options(**options).remote(
             self.spec, actor_id, self._actor_seed(actor_id), self._incarnations[actor_id]
         )
         for _ in range(_IN_FLIGHT):
             self._call(actor_id)
 
+    def _spread(self, actor_id: int) -> dict[str, Any]:
+        """The options that pin an actor to the host holding the fewest of the others (an actor sent to a
+        node that dies first fails and is replaced); none where the user named a strategy, or no host is
+        live (Ray waits for a node, and :meth:`_check_placeable` raises in time)."""
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        hosts = [] if "scheduling_strategy" in self.options else self._hosts()
+        if not hosts:
+            return {}
+        held = Counter(node for other, node in enumerate(self._nodes) if other != actor_id)
+        node = self._nodes[actor_id] = min(hosts, key=lambda host: held[host])
+        return {
+            "num_cpus": self.options.get("num_cpus", 0),
+            "scheduling_strategy": NodeAffinitySchedulingStrategy(node, soft=False),
+        }
+
+    def _hosts(self) -> list[str]:
+        """The ids of the live nodes with what one actor asks for (a CPU, the resources it names)."""
+        import ray
+
+        return [
+            node["NodeID"]
+            for node in ray.nodes()
+            if node.get("Alive")
+            and all(node.get("Resources", {}).get(k, 0.0) >= v for k, v in self._demand.items())
+        ]
+
     def _call(self, actor_id: int) -> None:
-        call = self._handles[actor_id].rollout.remote(self._params, self._version, _TRAJECTORIES_PER_CALL)
+        call = self._handles[actor_id].rollout.remote(self._params, self._version, TRAJECTORIES_PER_CALL)
         self._in_flight[call] = (actor_id, self._incarnations[actor_id])
 
     def next(self, timeout: float) -> Trajectory | None:
@@ -121,7 +186,9 @@ class RayActorPool(ActorPool):
             return self._ready.popleft()
         ready, _ = ray.wait(list(self._in_flight), num_returns=1, timeout=timeout)
         if not ready:
+            self._check_placeable()
             return None
+        self._waiting_since = time.monotonic()
         actor_id, incarnation = self._in_flight.pop(ready[0])
         if incarnation != self._incarnations[actor_id]:
             return None  # a call to an actor already replaced
@@ -136,14 +203,44 @@ class RayActorPool(ActorPool):
             self._call(actor_id)
         return self._ready.popleft() if self._ready else None
 
+    def _check_placeable(self) -> None:
+        """Raise once nothing has arrived for a while and no live node has what one actor asks for (the
+        last nodes that could host actors are gone): the replacements would wait for a node forever."""
+        import ray
+
+        if time.monotonic() - self._waiting_since < _UNPLACED_S or self._hosts():
+            return
+        nodes = [node.get("Resources", {}) for node in ray.nodes() if node.get("Alive")]
+        self._hostless = True  # no actor left has an env to close
+        raise ActorPoolError(
+            f"no live node of the Ray cluster can host an actor (each asks for {self._demand}; "
+            f"{len(nodes)} live node(s) have {nodes}): the nodes that held the actors are gone"
+        )
+
+    def placement(self, timeout: float = 60.0) -> dict[int, str]:
+        """The Ray node id that each actor runs on, by actor id. Each actor answers after the calls it
+        has in flight; an actor not placed on a node within ``timeout`` seconds raises TimeoutError."""
+        import ray
+
+        calls = {handle.node_id.remote(): actor_id for actor_id, handle in enumerate(self._handles)}
+        ready, pending = ray.wait(list(calls), num_returns=len(calls), timeout=timeout)
+        if pending:
+            unplaced = sorted(calls[call] for call in pending)
+            raise TimeoutError(
+                f"actors {unplaced} did not answer within {timeout} s: no node with what they ask for "
+                f"({self._demand}) has taken them"
+            )
+        return {calls[call]: node_id for call, node_id in zip(ready, ray.get(ready), strict=True)}
+
     def stop(self) -> None:
         """Close every actor's env (after its calls in flight), kill every actor, and wait until Ray
         reports each one dead (``ray.kill`` only asks)."""
         import ray
 
         handles = [h for h in getattr(self, "_handles", []) if h is not None]
-        closes = [handle.close.remote() for handle in handles]
-        ray.wait(closes, num_returns=len(closes), timeout=_CLOSE_TIMEOUT_S)  # then kill, closed or not
+        if not self._hostless:  # an actor waiting for a node would answer no close
+            closes = [handle.close.remote() for handle in handles]
+            ray.wait(closes, num_returns=len(closes), timeout=_CLOSE_TIMEOUT_S)  # then kill, closed or not
         for handle in handles:
             ray.kill(handle, no_restart=True)
         deadline = time.monotonic() + _STOP_TIMEOUT_S

@@ -89,6 +89,7 @@ class VMPOArguments(TypedDict, total=False):
     torch_threads: int | str
     actors: str
     max_actor_restarts: int
+    ray_actor_options: dict[str, Any] | None
     actor_runtime: str | RuntimeFactory
     actor_latency_budget_us: float | None
     stats_window_size: int
@@ -178,8 +179,14 @@ class VMPO(LearnerAlgorithm):
         ``ray.init()`` connected (or ``address="auto"``); needs the extra ``sb3-ald[ray]``. With a pool
         the model's own env (``get_env()``, what callbacks see) is one env in the main process that
         never steps during training, and ``on_step`` runs once per env step.
-    :param max_actor_restarts: how many dead actors (env exception, killed process) a pool replaces
-        over one ``learn()`` before it raises.
+    :param max_actor_restarts: how many dead actors (env exception, killed process, lost Ray node) a pool
+        replaces over one ``learn()`` before it raises.
+    :param ray_actor_options: with ``actors="ray"``, Ray's options of each actor
+        (``ray.remote(...).options(**ray_actor_options)``). By default (None) the actors spread evenly over
+        the live nodes with a CPU; ``{"resources": {"actor_node": 0.01}}`` spreads them over the nodes
+        started with that resource label; a ``scheduling_strategy`` (``"SPREAD"``, a
+        ``NodeAffinitySchedulingStrategy``, a placement group's) leaves the placing to Ray. The learner
+        stays in the process that calls ``learn()``.
     :param actor_runtime: what an actor process or Ray actor acts with (:mod:`sb3_ald.actor_runtimes`):
         ``"auto"`` (numpy where it can run the policy, the fastest at batch 1; else torch), ``"numpy"``,
         ``"torch"``, or a picklable factory ``(policy, seed) -> runtime``. Batched acting uses torch.
@@ -243,6 +250,7 @@ class VMPO(LearnerAlgorithm):
         torch_threads: int | str = "auto",
         actors: str = "vecenv",
         max_actor_restarts: int = 10,
+        ray_actor_options: dict[str, Any] | None = None,
         actor_runtime: str | RuntimeFactory = "auto",
         actor_latency_budget_us: float | None = None,
         stats_window_size: int = 100,
@@ -302,6 +310,10 @@ class VMPO(LearnerAlgorithm):
         check_int("max_actor_restarts", max_actor_restarts, 0)
         if actors == "ray":
             check_ray_installed()
+        if ray_actor_options is not None and not isinstance(ray_actor_options, dict):
+            raise ValueError(
+                f"ray_actor_options must be a dict of Ray actor options or None, got {ray_actor_options!r}"
+            )
         if isinstance(env, str):
             probe = gym.make(env)
             check_spaces(probe, self)
@@ -362,6 +374,7 @@ class VMPO(LearnerAlgorithm):
             self.torch_threads = torch_threads
             self.actors = actors
             self.max_actor_restarts = max_actor_restarts
+            self.ray_actor_options = ray_actor_options
             self.actor_runtime = actor_runtime
             self.actor_latency_budget_us = actor_latency_budget_us
             self._n_updates = 0  # saved with the model, so a loaded model keeps counting
@@ -502,5 +515,3 @@ def _make_envs(env_id: str, n_envs: int, seed: int | None, vec_env_cls: type[Vec
             vec_env_kwargs={"start_method": preloaded_start_method()},
         )
     return make_vec_env(lambda: gym.make(spec), n_envs=n_envs, seed=seed, vec_env_cls=vec_env_cls)
-
-

@@ -51,9 +51,7 @@ class Acting(Protocol):
         """Begin acting for a ``learn()``, with the acting copy's parameters (version, state dict)."""
         ...
 
-    def collect(
-        self, algo: LearnerAlgorithm, callback: BaseCallback, n_steps: int
-    ) -> TrajectoryBatch | None:
+    def collect(self, algo: LearnerAlgorithm, callback: BaseCallback, n_steps: int) -> TrajectoryBatch | None:
         """The next batch, with every env step counted on ``algo`` and passed through the callbacks;
         None if a callback stopped training."""
         ...
@@ -82,6 +80,7 @@ def make_acting(
     spec: Callable[[VecEnv], ActorSpec],
     max_restarts: int,
     seed: int | None,
+    ray_actor_options: dict[str, Any] | None = None,
 ) -> Acting:
     """The acting source for ``actors``.
 
@@ -93,11 +92,12 @@ def make_acting(
     :param spec: what each actor is made of, for the main env a ``learn()`` runs on.
     :param max_restarts: replacements of dead actors a pool allows before it raises.
     :param seed: the pool's seed.
+    :param ray_actor_options: Ray's options of each Ray actor (None: spread over the nodes).
     """
     non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or observation
     if actors == "vecenv":
         return VecEnvActing(policy, device, non_finite)
-    return PoolActing(actors, device, non_finite, channel, check, spec, max_restarts, seed)
+    return PoolActing(actors, device, non_finite, channel, check, spec, max_restarts, seed, ray_actor_options)
 
 
 def main_env(actors: str, env: GymEnv | str, n_actors: int, seed: int | None) -> tuple[GymEnv | str, int]:

@@ -49,6 +49,7 @@ class PoolActing:
     :param spec: what each actor is made from (env spec, policy, rollout length, runtime), for a main env.
     :param max_restarts: replacements of dead actors allowed before the pool raises.
     :param seed: the pool's seed (each actor's env and sampling derive from it).
+    :param ray_actor_options: Ray's options of each Ray actor (None: spread over the nodes).
     """
 
     def __init__(
@@ -61,8 +62,10 @@ class PoolActing:
         spec: Callable[[VecEnv], ActorSpec],
         max_restarts: int,
         seed: int | None,
+        ray_actor_options: dict[str, Any] | None = None,
     ) -> None:
         self.actors, self.device, self.non_finite = actors, device, non_finite
+        self.ray_actor_options = ray_actor_options
         self.channel, self.check, self.spec = channel, check, spec
         self.max_restarts, self.seed = max_restarts, seed
         self.pool: ActorPool | None = None  # during learn()
@@ -82,8 +85,11 @@ class PoolActing:
 
     def start(self, env: VecEnv, n_actors: int, published: Published) -> None:
         """Start ``n_actors`` actors with these parameters (CPU tensors travel to processes and Ray)."""
-        pool_class = ProcessActorPool if self.actors == "processes" else RayActorPool
-        self.pool = pool_class(self.spec(env), n_actors, self.max_restarts, self.seed)
+        spec = self.spec(env)
+        if self.actors == "processes":
+            self.pool = ProcessActorPool(spec, n_actors, self.max_restarts, self.seed)
+        else:
+            self.pool = RayActorPool(spec, n_actors, self.max_restarts, self.seed, self.ray_actor_options)
         self.n_actors, self._carry = n_actors, None
         version, params = published
         self.pool.start({k: v.cpu() for k, v in params.items()}, version)
