@@ -21,7 +21,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_ald.buffers import TrajectoryBatch
+from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import HogwildAdam
 from sb3_ald.distillation import Distillation
@@ -159,6 +159,12 @@ class ALD(VMPO):
         self.runner.sinks.append(self.distillation.receive)  # the target's outputs: distillation's targets
         self.objective.terms.append(actor_kl_term(self.learner, self.learner_kl_coef))
         self.distillation.publish_actor()
+
+    @property
+    def replay_buffer(self) -> ReplayBuffer:
+        """The distillation replay. SB3's ``CheckpointCallback(save_replay_buffer=True)`` looks for it and
+        then checkpoints with :meth:`save_replay_buffer`, which keeps all an exact resume needs."""
+        return self.distillation.replay
 
     def _distill_lr(self) -> float:
         """The actor's distillation rate: its own, else the learner's schedule at the current progress."""
