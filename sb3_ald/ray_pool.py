@@ -218,8 +218,9 @@ class RayActorPool(ActorPool):
         )
 
     def placement(self, timeout: float = 60.0) -> dict[int, str]:
-        """The Ray node id that each actor runs on, by actor id. Each actor answers after the calls it
-        has in flight; an actor not placed on a node within ``timeout`` seconds raises TimeoutError."""
+        """The Ray node id that each live actor runs on, by actor id (a dead one, awaiting its replacement,
+        is left out). Each actor answers after the calls it has in flight; an actor not placed on a node
+        within ``timeout`` seconds raises TimeoutError."""
         import ray
 
         calls = {handle.node_id.remote(): actor_id for actor_id, handle in enumerate(self._handles)}
@@ -230,7 +231,11 @@ class RayActorPool(ActorPool):
                 f"actors {unplaced} did not answer within {timeout} s: no node with what they ask for "
                 f"({self._demand}) has taken them"
             )
-        return {calls[call]: node_id for call, node_id in zip(ready, ray.get(ready), strict=True)}
+        placed = {}
+        for call in ready:
+            with contextlib.suppress(ray.exceptions.RayActorError):
+                placed[calls[call]] = ray.get(call)
+        return dict(sorted(placed.items()))
 
     def stop(self) -> None:
         """Close every actor's env (after its calls in flight), kill every actor, and wait until Ray
