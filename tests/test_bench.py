@@ -112,6 +112,22 @@ def test_soak_kills_checkpoints_resumes_and_reports(tmp_path):
     assert report["non_finite_skipped"] == 0
 
 
+@pytest.mark.slow  # a 3-node Ray cluster and three Ray pools' start-up (about a minute)
+def test_the_ray_soak_loses_nodes_and_replaces_their_actors(tmp_path):
+    import sb3_ald.bench.cluster  # noqa: F401  # the loopback for the nodes, set before Ray is imported
+
+    pytest.importorskip("ray")
+    out = tmp_path / "soak.json"
+    kills = ["--kill-every", "0", "--kill-node-every", "1000", "--minutes", "0.6", "--out", str(out)]
+    main(["soak", "--actors", "ray", "--n-actors", "3", "--nodes", "3", *kills])
+    report = json.loads(out.read_text())["soak"]
+    assert report["nodes_killed"] >= 2 and report["actors_killed"] == 0, report  # at least one a half
+    assert 0 < report["actors_replaced"] <= report["actors_on_killed_nodes"], report
+    assert report["env_steps_lost"] is None  # a Ray actor killed from outside reports none
+    assert report["lost_per_killed_actor_at_most"] == 4 * report["n_steps"]
+    assert report["checkpoints_reloaded"] == report["checkpoints_written"] >= 1
+
+
 def test_startup_bench_measures_seconds_memory_and_processes(tmp_path, monkeypatch):
     from sb3_ald.bench import startup
 
@@ -164,11 +180,22 @@ SUBCOMMAND_OPTIONS = {
     },
     "envs": {"--env-steps": "200000", "--rounds": "5", "--out": None},
     "pool": {"--env": "IMaze-9-v0", "--seconds": "2.0", "--rounds": "5", "--actors": "8", "--out": None},
+    "nodes": {
+        "--env": "IMaze-9-v0",
+        "--seconds": "10.0",
+        "--rounds": "3",
+        "--out": None,
+        "--actors": "6",
+        "--nodes": "3",
+    },
     "soak": {
         "--env": "IMaze-9-v0",
         "--actors": "8",
-        "--minutes": "10.0",
+        "--n-actors": "8",
+        "--nodes": "3",
         "--kill-every": "5.0",
+        "--kill-node-every": "0",
+        "--minutes": "10.0",
         "--out": None,
     },
     "startup": {"--env": "IMaze-9-v0", "--rounds": "5", "--out": None},

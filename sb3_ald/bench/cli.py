@@ -18,8 +18,12 @@
   is installed): the engines' overhead, side by side; and each pool's start-up time;
 - ``startup``: seconds to the first env step and PSS of the process tree when ALD builds its envs
   from an env id, per way of building them, each in a fresh interpreter (:mod:`sb3_ald.bench.startup`);
-- ``soak``: ALD on ``--actors`` actor processes for ``--minutes`` while a random actor is killed every
-  ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.bench.soak`; not in ``all``);
+- ``nodes``: env steps per second from Ray actors spread over ``--nodes`` local Ray nodes against the same
+  actors on one node, side by side, and the bytes of one parameter publish (:mod:`sb3_ald.bench.nodes`);
+- ``soak``: ALD on ``--actors`` actor processes (or ``--actors ray``: ``--n-actors`` Ray actors on ``--nodes``
+  local Ray nodes, one replaced every ``--kill-node-every`` env steps) for ``--minutes`` while a random actor
+  is killed every ``--kill-every`` seconds, with checkpoints and a resume halfway (:mod:`sb3_ald.bench.soak`;
+  not in ``all``);
 - ``external``: ALD (with each objective), the baselines and RecurrentPPO trained side by side on public
   memory benchmarks at one env-step budget, ``--seeds`` each, evaluated deterministically
   (:mod:`sb3_ald.bench.external`);
@@ -44,6 +48,7 @@ import torch as th
 
 from sb3_ald.bench.external import ENVS, METHODS, bench_external
 from sb3_ald.bench.learner import SIZES, bench_learner, table
+from sb3_ald.bench.nodes import bench_nodes
 from sb3_ald.bench.profile import bench_profile
 from sb3_ald.bench.throughput import bench_actors, bench_distill, bench_envs, bench_pool
 from sb3_ald.paper_envs import machine
@@ -70,6 +75,13 @@ OPTIONS: dict[str, dict[str, Any]] = {
     },
     "--env-steps": {"type": int, "default": 200_000, "help": "env steps per run (default: %(default)s)"},
     "--actors": {"type": int, "default": 8, "help": "actor processes (default: %(default)s)"},
+    "--nodes": {"type": int, "default": 3, "help": "Ray nodes for the actors (default: %(default)s)"},
+    "--n-actors": {"type": int, "default": 8, "help": "actors with --actors ray (default: %(default)s)"},
+    "--kill-node-every": {
+        "type": int,
+        "default": 0,
+        "help": "env steps between Ray node kills, each node replaced; 0: never (default: %(default)s)",
+    },
     "--minutes": {"type": float, "default": 10.0, "help": "how long to soak (default: %(default)s)"},
     "--kill-every": {
         "type": float,
@@ -112,6 +124,16 @@ OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
+def _soak_actors(value: str) -> int | str:
+    """``--actors`` of the soak: a count of actor processes, or the pool's kind."""
+    if value in ("processes", "ray"):
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number of actors, processes or ray, got {value!r}") from None
+
+
 @dataclass(frozen=True)
 class Subcommand:
     """What a subcommand measures, the options it reads, and its own settings of some of them."""
@@ -122,6 +144,7 @@ class Subcommand:
 
 
 _FIGURES = ("--env", "--seconds", "--rounds", "--out")
+_SOAK = ("--env", "--actors", "--n-actors", "--nodes", "--kill-every", "--kill-node-every", "--minutes")
 SUBCOMMANDS = {
     "actor": Subcommand(
         "env steps/s of one actor at batch 1, per policy and runtime; step latencies", _FIGURES
@@ -143,9 +166,27 @@ SUBCOMMANDS = {
     "pool": Subcommand(
         "env steps/s from actor pools (processes, Ray), and their start-up", (*_FIGURES, "--actors")
     ),
+    "nodes": Subcommand(
+        "env steps/s of Ray actors spread over several local Ray nodes against one node; publish bytes",
+        (*_FIGURES, "--actors", "--nodes"),
+        {
+            "--actors": {"default": 6, "help": "Ray actors (default: %(default)s)"},
+            "--seconds": {"default": 10.0, "help": "wall time per pool per round (default: %(default)s)"},
+            "--rounds": {"default": 3, "help": "rounds, in rotating order; medians (default: %(default)s)"},
+        },
+    ),
     "soak": Subcommand(
-        "ALD on actor processes while actors are killed, with checkpoints and a resume",
-        ("--env", "--actors", "--minutes", "--kill-every", "--out"),
+        "ALD on an actor pool while actors (and Ray nodes) are killed, with checkpoints and a resume",
+        (*_SOAK, "--out"),
+        {
+            "--actors": {
+                "type": _soak_actors,
+                "default": 8,
+                "help": "the number of actor processes, or the pool: processes or ray (with --n-actors "
+                "actors on --nodes local Ray nodes) (default: %(default)s)",
+            },
+            "--kill-every": {"help": "seconds between actor kills, 0: never (default: %(default)s)"},
+        },
     ),
     "startup": Subcommand(
         "seconds to the first env step and PSS, per way of building the envs",
@@ -238,8 +279,9 @@ def main(argv: list[str] | None = None) -> None:
         "distill": lambda: bench_distill(args.env, args.seconds * args.rounds, args.workers),
         "envs": lambda: bench_envs(args.env_steps, args.rounds),
         "pool": lambda: bench_pool(args.env, args.seconds, args.rounds, args.actors),
+        "nodes": lambda: bench_nodes(args.env, args.seconds, args.rounds, args.actors, args.nodes),
     }
-    chosen = list(benches) if args.what == "all" else [args.what]
+    chosen = [name for name in benches if name != "nodes"] if args.what == "all" else [args.what]
     results = {}
     for name in chosen:
         results[name] = benches[name]()
@@ -256,6 +298,11 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {key + ' start-up (s)':60s} {seconds:>12.1f}")
         if name == "learner":
             print(table(results[name]))
+        for key, counts in results[name].get("actors_per_node", {}).items():
+            print(f"  {key + ' actors per node':60s} {' / '.join(map(str, counts)):>12s}")
+        for key, weight in results[name].get("publish", {}).items():
+            sizes = f"{weight['parameters']:>12,} {weight['bytes']:>10,}"
+            print(f"  {key + ' publish: parameters, bytes':60s} {sizes}")
         for key, latency in results[name].get("latency_us", {}).items():
             p50, p99 = latency["p50_us"], latency["p99_us"]
             print(f"  {key + ' step latency p50 / p99 (us)':60s} {p50:>5.1f} / {p99:.1f}")
@@ -301,7 +348,17 @@ def _report_startup(args: argparse.Namespace) -> None:
 def _report_soak(args: argparse.Namespace) -> None:
     from sb3_ald.bench.soak import soak
 
-    result = soak(args.minutes, args.env, args.actors, args.kill_every)
+    counted = isinstance(args.actors, int)
+    pool, n_actors = ("processes", args.actors) if counted else (args.actors, args.n_actors)
+    result = soak(
+        args.minutes,
+        args.env,
+        n_actors,
+        args.kill_every,
+        actors=pool,
+        nodes=args.nodes,
+        kill_node_every=args.kill_node_every,
+    )
     for key, value in result.items():
         if key != "rss_samples_mb":
             print(f"  {key:28s} {value}")

@@ -1,13 +1,15 @@
-"""The soak: ALD on actor processes for minutes while actors are killed, checkpoints written and a
-run resumed from one (``python -m sb3_ald.bench soak --minutes M``).
+"""The soak: ALD on an actor pool for minutes while actors (and Ray nodes) are killed, checkpoints written
+and a run resumed from one (``python -m sb3_ald.bench soak --minutes M``).
 
-It trains the CPU preset of ``experiments/ald_cpu.yml`` with ``n_actors`` actor processes, SIGKILLs
-a random actor every ``kill_every_s`` seconds, saves the model and its replay
+It trains the CPU preset of ``experiments/ald_cpu.yml`` with ``n_actors`` actor processes, or Ray actors
+on a :class:`~sb3_ald.bench.cluster.LocalCluster` of ``nodes`` nodes, kills a random actor every
+``kill_every_s`` seconds (SIGKILL, ``ray.kill``), on Ray removes a random node every ``kill_node_every``
+env steps and adds a fresh one (a machine lost, another joining), saves the model and its replay
 (:meth:`~sb3_ald.vmpo.VMPO.save_replay_buffer`) every ``checkpoint_every`` env steps, and halfway
-through stops, loads the halfway checkpoint into a new model and goes on with it. It reports what
-reliability is made of: env steps, actors killed and replaced, env steps lost, checkpoints written
-and reloaded, non-finite updates skipped, the main process's RSS after warm-up and at the end, and
-the success rate (and when it first reached 0.9).
+through stops, loads the halfway checkpoint into a new model and goes on with it (the driver lost and
+restarted). It reports what reliability is made of: env steps, actors and nodes killed, actors replaced,
+env steps lost, checkpoints written and reloaded, non-finite updates skipped, the main process's RSS
+after warm-up and at the end, and the success rate (and when it first reached 0.9).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import random
 import signal
 import tempfile
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +30,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_ald.ald import ALD
 from sb3_ald.preset import PRESETS
+from sb3_ald.ray_pool import TRAJECTORIES_PER_CALL
 
 _PRESETS = PRESETS
 
@@ -43,17 +47,27 @@ def rss_mb() -> float:
 class _Faults(BaseCallback):
     """Kills actors, writes checkpoints, samples RSS and success; stops at a wall-clock deadline."""
 
-    def __init__(self, deadline: float, kill_every_s: float, checkpoint_every: int, directory: Path) -> None:
+    def __init__(
+        self,
+        deadline: float,
+        kill_every_s: float,
+        checkpoint_every: int,
+        directory: Path,
+        cluster: Any = None,
+        kill_node_every: int = 0,
+    ) -> None:
         super().__init__()
         self.deadline, self.kill_every_s = deadline, kill_every_s
         self.checkpoint_every, self.directory = checkpoint_every, directory
-        self.killed = 0
+        self.cluster, self.kill_node_every = cluster, kill_node_every
+        self.killed = self.nodes_killed = self.actors_on_killed_nodes = 0
         self.checkpoints: list[Path] = []
         self.rss: list[tuple[float, float]] = []
         self.reached: tuple[int, float] | None = None
         self.began = time.monotonic()
         self._rng = random.Random(0)
-        self._next_kill = self.began + kill_every_s
+        self._next_kill = self.began + kill_every_s if kill_every_s > 0 else float("inf")
+        self._next_node_kill = kill_node_every if cluster is not None and kill_node_every > 0 else None
         self._next_checkpoint = checkpoint_every
         self._next_sample = self.began
         self.restarts = self.lost_steps = 0  # of the pool of the current learn()
@@ -63,13 +77,12 @@ class _Faults(BaseCallback):
         pool = getattr(self.model.acting, "pool", None)  # an actor pool's, during learn()
         if pool is not None:
             self.restarts, self.lost_steps = pool.restarts, pool.lost_steps
-            if now >= self._next_kill and (pids := pool.pids):
-                try:
-                    os.kill(self._rng.choice(pids), signal.SIGKILL)
-                    self.killed += 1
-                except ProcessLookupError:  # it ended between the look and the kill
-                    pass
+            if now >= self._next_kill:
+                self._kill_an_actor(pool)
                 self._next_kill = now + self.kill_every_s
+            if self._next_node_kill is not None and self.num_timesteps >= self._next_node_kill:
+                self._kill_a_node(pool)
+                self._next_node_kill += self.kill_node_every
         if self.num_timesteps >= self._next_checkpoint:
             self._next_checkpoint += self.checkpoint_every
             self.checkpoints.append(checkpoint(self.model, self.directory / f"step_{self.num_timesteps}"))
@@ -80,6 +93,28 @@ class _Faults(BaseCallback):
             if self.reached is None and len(successes) == successes.maxlen and np.mean(successes) >= 0.9:
                 self.reached = (self.num_timesteps, now - self.began)
         return now < self.deadline
+
+
+    def _kill_an_actor(self, pool: Any) -> None:
+        if self.cluster is not None:
+            import ray
+
+            ray.kill(self._rng.choice(pool.handles), no_restart=True)
+            self.killed += 1
+        elif pids := pool.pids:
+            try:
+                os.kill(self._rng.choice(pids), signal.SIGKILL)
+                self.killed += 1
+            except ProcessLookupError:  # it ended between the look and the kill
+                pass
+
+    def _kill_a_node(self, pool: Any) -> None:
+        """Remove a random actor node (its raylet and workers die) and start a fresh one in its place."""
+        node = self._rng.choice(self.cluster.actor_nodes)
+        self.actors_on_killed_nodes += list(pool.placement().values()).count(node.node_id)
+        self.cluster.remove(node)
+        self.cluster.add()
+        self.nodes_killed += 1
 
 
 def checkpoint(model: ALD, path: Path) -> Path:
@@ -95,16 +130,27 @@ def soak(
     kill_every_s: float = 5.0,
     checkpoint_every: int = 250_000,
     seed: int = 0,
+    actors: str = "processes",
+    nodes: int = 3,
+    kill_node_every: int = 0,
 ) -> dict[str, Any]:
+    if actors not in ("processes", "ray"):
+        raise ValueError(f"actors must be 'processes' or 'ray', got {actors!r}")
+    if actors == "ray" and nodes < 1:
+        raise ValueError(f"nodes must be >= 1 for Ray actors, got {nodes}")
     params = yaml.safe_load((_PRESETS / "ald_cpu.yml").read_text())[env_id]
     params = {k: v for k, v in params.items() if k not in ("n_envs", "n_timesteps")}
     seconds = 60.0 * minutes
-    with tempfile.TemporaryDirectory(prefix="sb3-ald-soak-") as scratch:
-        directory = Path(scratch)
-        model = ALD(
-            env=env_id, seed=seed, actors="processes", n_envs=n_actors, max_actor_restarts=10**9, **params
-        )
-        faults = _Faults(time.monotonic() + seconds / 2, kill_every_s, checkpoint_every, directory)
+    with ExitStack() as stack:
+        cluster = None
+        if actors == "ray":
+            from sb3_ald.bench.cluster import LocalCluster  # before Ray: it keeps the nodes on the loopback
+
+            cluster = stack.enter_context(LocalCluster(nodes))
+        directory = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sb3-ald-soak-")))
+        model = ALD(env=env_id, seed=seed, actors=actors, n_envs=n_actors, max_actor_restarts=10**9, **params)
+        deadline = time.monotonic() + seconds / 2
+        faults = _Faults(deadline, kill_every_s, checkpoint_every, directory, cluster, kill_node_every)
         restarts = lost_steps = 0
         for half in range(2):
             model.learn(10**12, callback=faults, reset_num_timesteps=half == 0)
@@ -130,16 +176,26 @@ def soak(
             loaded.predict(probe.reset(seed=0)[0])
             reloaded += 1
     warm = [rss for t, rss in faults.rss if t >= seconds / 4] or [faults.rss[-1][1]]
+    lost_actors = faults.killed + faults.actors_on_killed_nodes
+    # a process actor's steps are counted in shared memory; a Ray actor killed from outside reports none,
+    # and loses at most the trajectories of the call it was running
+    counted = actors == "processes"
     return {
         "minutes": minutes,
         "env_id": env_id,
+        "actors": actors,
         "n_actors": n_actors,
+        "nodes": nodes if actors == "ray" else None,
         "kill_every_s": kill_every_s,
+        "kill_node_every": kill_node_every if actors == "ray" else None,
         "env_steps": env_steps,
         "actors_killed": faults.killed,
+        "nodes_killed": faults.nodes_killed,
+        "actors_on_killed_nodes": faults.actors_on_killed_nodes,
         "actors_replaced": restarts,
-        "env_steps_lost": lost_steps,
-        "lost_per_killed_actor": lost_steps / max(faults.killed, 1),
+        "env_steps_lost": lost_steps if counted else None,
+        "lost_per_killed_actor": lost_steps / max(lost_actors, 1) if counted else None,
+        "lost_per_killed_actor_at_most": params["n_steps"] * (1 if counted else TRAJECTORIES_PER_CALL),
         "n_steps": params["n_steps"],
         "checkpoints_written": len(faults.checkpoints) + 1,
         "checkpoints_reloaded": reloaded,
