@@ -6,7 +6,8 @@ One :class:`~sb3_ald.bench.cluster.LocalCluster` on this machine: a head without
 ``--nodes`` actor nodes, the first labelled. Each round starts a Ray actor pool (LSTM actors at batch 1, as
 ``bench pool``'s) twice, in rotating order: spread over every node (the pool's default), and with every
 actor on the labelled node. It reports the env steps per second that reach the driver (median of the
-rounds, from when every actor has sent a trajectory), each pool's start-up, where its actors ran, and
+rounds, from when every actor has sent a trajectory: a node starts as many workers ahead as it has CPUs,
+so fewer nodes start their actors later), each pool's start-up, where its actors ran, and
 what one parameter publish weighs: the bytes Ray moves to each node that hosts actors, once per version,
 for the actor of each preset named.
 
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import pickle
 import statistics
-import time
 from collections import Counter
 from typing import Any
 
@@ -46,30 +46,13 @@ def publish_bytes(preset: str, env_id: str) -> dict[str, int]:
         model.close()
 
 
-def _steps_per_second(pool: Any, n_actors: int, seconds: float) -> tuple[float, float]:
-    """Seconds until every actor has sent a trajectory (a node starts as many workers ahead as it has
-    CPUs, so fewer nodes start their actors later), then env steps per second over ``seconds``."""
-    began = time.perf_counter()
-    deadline, started = time.monotonic() + 300.0, set()
-    while len(started) < n_actors:
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{n_actors - len(started)} Ray actors sent no trajectory within 300 s")
-        if (trajectory := pool.next(1.0)) is not None:
-            started.add(trajectory.actor_id)
-    startup = time.perf_counter() - began
-    steps, began = 0, time.perf_counter()
-    while time.perf_counter() - began < seconds:
-        if (trajectory := pool.next(0.1)) is not None:
-            steps += trajectory.n_steps
-    return startup, steps / (time.perf_counter() - began)
-
-
 def bench_nodes(env_id: str, seconds: float, rounds: int, n_actors: int, nodes: int) -> dict[str, Any]:
     """Env steps/s of ``n_actors`` Ray actors spread over ``nodes`` nodes and on one node, side by side."""
     if nodes < 2:
         raise ValueError(f"nodes must be >= 2 (one node is the comparison), got {nodes}")
     from sb3_ald.actor import ActorSpec
     from sb3_ald.bench.cluster import LocalCluster  # before Ray: it keeps the nodes on the loopback
+    from sb3_ald.bench.throughput import pool_steps_per_second
     from sb3_ald.policies import LstmPolicy
     from sb3_ald.ray_pool import RayActorPool
 
@@ -93,7 +76,7 @@ def bench_nodes(env_id: str, seconds: float, rounds: int, n_actors: int, nodes: 
                 pool = RayActorPool(spec, n_actors, max_restarts=0, seed=round_, options=kinds[kind])
                 pool.start(policy.state_dict(), version=1)
                 try:
-                    began, sps = _steps_per_second(pool, n_actors, seconds)
+                    began, sps = pool_steps_per_second(pool, seconds, kind, n_actors)
                     placed[kind] = sorted(Counter(pool.placement().values()).values(), reverse=True)
                 finally:
                     pool.stop()

@@ -195,6 +195,28 @@ def bench_envs(steps: int, rounds: int) -> dict[str, Any]:
     return {"median_sps": {k: statistics.median(v) for k, v in runs.items()}, "runs_sps": runs}
 
 
+def pool_steps_per_second(
+    pool: Any, seconds: float, name: str, n_actors: int = 1, since: float | None = None
+) -> tuple[float, float]:
+    """Seconds from ``since`` (a ``perf_counter`` time; None: now) until ``n_actors`` actors of a started
+    pool have each sent a trajectory, then the env steps per second it delivers over ``seconds``."""
+    began = time.perf_counter() if since is None else since
+    deadline, started = time.monotonic() + 300.0, set()
+    while len(started) < n_actors:
+        if time.monotonic() > deadline:
+            raise TimeoutError(
+                f"{n_actors - len(started)} actor(s) of the {name} pool sent nothing within 300 s"
+            )
+        if (trajectory := pool.next(1.0)) is not None:
+            started.add(trajectory.actor_id)
+    startup = time.perf_counter() - began
+    steps, began = 0, time.perf_counter()
+    while time.perf_counter() - began < seconds:
+        if (trajectory := pool.next(0.1)) is not None:
+            steps += trajectory.n_steps
+    return startup, steps / (time.perf_counter() - began)
+
+
 def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[str, Any]:
     import importlib.util
 
@@ -228,16 +250,9 @@ def bench_pool(env_id: str, seconds: float, rounds: int, n_actors: int) -> dict[
                 began = time.perf_counter()
                 pool.start(policy.state_dict(), version=1)
                 try:
-                    deadline = time.monotonic() + 300.0
-                    while pool.next(1.0) is None:
-                        if time.monotonic() > deadline:
-                            raise TimeoutError(f"no trajectory from the {kind} pool within 300 s")
-                    startup[kind].append(time.perf_counter() - began)
-                    steps, began = 0, time.perf_counter()
-                    while time.perf_counter() - began < seconds:
-                        if (trajectory := pool.next(0.1)) is not None:
-                            steps += trajectory.n_steps
-                    runs[kind].append(steps / (time.perf_counter() - began))
+                    started, sps = pool_steps_per_second(pool, seconds, kind, since=began)
+                    startup[kind].append(started)
+                    runs[kind].append(sps)
                 finally:
                     pool.stop()
     finally:
