@@ -70,17 +70,30 @@ def placement(model: ALD) -> dict[int, str]:
     return model.acting.pool.placement()
 
 
-def test_actors_spread_over_the_nodes_or_go_where_the_user_asks(nodes):
+def learn_where_asked(total_timesteps: int) -> dict:
+    """The docs' recipe for a learner on a node the user names: ``learn()`` in a Ray task that asks for that
+    node's resource. Says where the learner ran and where its actors did."""
+    import ray
+
+    where = During(total_timesteps // 2, placement)
+    model = make_ald()
+    model.learn(total_timesteps, callback=where)
+    return {"learner": ray.get_runtime_context().get_node_id(), "actors": where.result,
+            "steps": model.num_timesteps}  # fmt: skip
+
+
+def test_the_learner_goes_to_the_node_named_and_its_actors_spread_over_the_nodes_or_where_asked(nodes):
     import ray
 
     nodes.ensure_two()
-    spread = During(100, placement)
-    make_ald().learn(200, callback=spread)
-    placed = list(spread.result.values())
-    assert set(placed) == nodes.ids() and placed.count(placed[0]) == 2, spread.result  # two on each node
     (labelled,) = [
         node["NodeID"] for node in ray.nodes() if node["Alive"] and "labelled" in node["Resources"]
     ]
+    task = ray.remote(num_cpus=1, resources={"labelled": 1})(learn_where_asked)
+    ran = ray.get(task.remote(100), timeout=DEADLINE_S)
+    assert ran["learner"] == labelled and ran["steps"] >= 100, ran
+    placed = list(ran["actors"].values())
+    assert set(placed) == nodes.ids() and placed.count(placed[0]) == 2, ran  # two on each node
     asked = During(100, placement)
     labelled_only = make_ald(n_envs=3, batch_size=3, ray_actor_options={"resources": {"labelled": 0.1}})
     labelled_only.learn(150, callback=asked)  # more actors than the node has CPUs
@@ -164,31 +177,6 @@ def test_with_no_node_left_for_actors_learn_stops_with_a_clear_error(nodes):
     model = make_ald(n_envs=2, batch_size=2)
     with pytest.raises(ActorPoolError, match="no live node of the Ray cluster can host an actor"):
         model.learn(100_000, callback=During(200, lose_every_node))
-
-
-def learn_where_asked(total_timesteps: int) -> dict:
-    """The docs' recipe for a learner on a node the user names: ``learn()`` in a Ray task that asks for that
-    node's resource. Says where the learner ran and where its actors did."""
-    import ray
-
-    where = During(total_timesteps // 2, placement)
-    model = make_ald(n_envs=2, batch_size=2)
-    model.learn(total_timesteps, callback=where)
-    return {"learner": ray.get_runtime_context().get_node_id(), "actors": where.result,
-            "steps": model.num_timesteps}  # fmt: skip
-
-
-def test_the_learner_runs_on_the_node_the_user_names_and_its_actors_on_the_cluster(nodes):
-    import ray
-
-    nodes.ensure_two()
-    (labelled,) = [
-        node["NodeID"] for node in ray.nodes() if node["Alive"] and "labelled" in node["Resources"]
-    ]
-    task = ray.remote(num_cpus=1, resources={"labelled": 1})(learn_where_asked)
-    ran = ray.get(task.remote(200), timeout=DEADLINE_S)
-    assert ran["learner"] == labelled and ran["steps"] >= 200, ran
-    assert set(ran["actors"].values()) == nodes.ids(), ran  # the actors still spread over every node
 
 
 DRIVER = """
