@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # --- the measuring side: runs in a worker, against whichever sb3_ald its tree has ---------------------
 
 
-class _Size:
+class PreparedLearner:
     """A preset's ALD model inline with one prepared batch, and what its update and runner pass cost."""
 
     def __init__(self, name: str) -> None:
@@ -118,12 +118,12 @@ def _worker(threads: int) -> None:
     import sb3_ald
 
     th.set_num_threads(threads)
-    sizes: dict[str, _Size] = {}
+    sizes: dict[str, PreparedLearner] = {}
     print(json.dumps({"package": str(Path(sb3_ald.__file__).resolve().parent)}), flush=True)
     for line in sys.stdin:
         command, *args = line.split()
         if command == "build":
-            sizes[args[0]] = size = _Size(args[0])
+            sizes[args[0]] = size = PreparedLearner(args[0])
             reply: dict[str, Any] = {"samples": size.samples, "flops": size.flops()}
         elif command == "time":
             size, seconds = sizes[args[0]], float(args[1])
