@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from datetime import date
 from pathlib import Path
@@ -21,18 +20,13 @@ from pathlib import Path
 import torch as th
 
 from sb3_ald import ALD
+from sb3_ald.bench.learner import median_ms
 from sb3_ald.paper_envs import machine
 
 
 def ms_per_step(model: ALD, batch, steps: int, rounds: int) -> float:
     rate = float(model.learning_rate) if isinstance(model.learning_rate, float | int) else 1e-3
-    runs = []
-    for _ in range(rounds):
-        began = time.perf_counter()
-        for _ in range(steps):
-            model.objective.step(batch, rate)
-        runs.append((time.perf_counter() - began) / steps * 1e3)
-    return statistics.median(runs)
+    return median_ms(lambda: model.objective.step(batch, rate), steps, rounds)
 
 
 def main() -> None:

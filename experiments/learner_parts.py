@@ -14,31 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
-from collections.abc import Callable
 from datetime import date
 from pathlib import Path
 
 import torch as th
 from torch.profiler import profile
 
-from sb3_ald.bench.learner import PreparedLearner
+from sb3_ald.bench.learner import PreparedLearner, median_ms
 from sb3_ald.paper_envs import machine
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm")
-
-
-def ms(work: Callable[[], object], repeats: int, rounds: int) -> float:
-    """The median over ``rounds`` of the mean milliseconds of ``repeats`` calls."""
-    work()
-    runs = []
-    for _ in range(rounds):
-        began = time.perf_counter()
-        for _ in range(repeats):
-            work()
-        runs.append((time.perf_counter() - began) / repeats * 1e3)
-    return statistics.median(runs)
 
 
 def main() -> None:
@@ -56,9 +41,11 @@ def main() -> None:
         objective.model.optimizer.zero_grad(set_to_none=True)
         objective.loss(batch).loss.backward()
 
-    update = ms(size.update, args.repeats, args.rounds)
-    loss = ms(lambda: objective.loss(batch), args.repeats, args.rounds)
-    backward = ms(loss_and_backward, args.repeats, args.rounds) - loss
+    for work in (size.update, loss_and_backward):  # warm up
+        work()
+    update = median_ms(size.update, args.repeats, args.rounds)
+    loss = median_ms(lambda: objective.loss(batch), args.repeats, args.rounds)
+    backward = median_ms(loss_and_backward, args.repeats, args.rounds) - loss
     with profile() as prof:
         for _ in range(10):
             size.update()

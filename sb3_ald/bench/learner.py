@@ -29,6 +29,7 @@ import sys
 import tarfile
 import tempfile
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -87,6 +88,18 @@ class PreparedLearner:
                 work()
             counts[kind] = int(counter.get_total_flops())
         return counts
+
+
+def median_ms(work: Callable[[], object], repeats: int, rounds: int) -> float:
+    """The median over ``rounds`` of the mean milliseconds of ``repeats`` calls of ``work`` (no warm-up: the
+    caller decides what the first call may cost)."""
+    runs = []
+    for _ in range(rounds):
+        began = time.perf_counter()
+        for _ in range(repeats):
+            work()
+        runs.append((time.perf_counter() - began) / repeats * 1e3)
+    return statistics.median(runs)
 
 
 def _rate(work: Any, seconds: float, least: int = 5) -> float:
