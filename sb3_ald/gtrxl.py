@@ -142,7 +142,10 @@ class GTrXL(nn.Module):
 
     One call processes a whole ``T``-step segment at once; calling it on consecutive segments with the
     returned memory gives the same outputs as one call on their concatenation as long as no query
-    needs a key more than ``mem_len`` steps in the past.
+    needs a key more than ``mem_len`` steps in the past. That holds for every query with
+    ``sliding_window``; without it (Transformer-XL's own attention) a segment's step ``t`` sees up to
+    ``mem_len + t`` keys, so a model trained on segments is another function when it acts one step at a
+    time (``experiments/act_vs_sequence.py`` measures how far).
 
     :param input_dim: Size of the input features.
     :param d_model: Width of the residual stream and of the output.
@@ -153,6 +156,8 @@ class GTrXL(nn.Module):
     :param gate_bias: Update-gate bias ``b_g``; positive values initialise each layer near the identity.
     :param mlp_dim: Hidden width of the position-wise MLP; defaults to ``d_model``, which keeps
         acting cheap (the attention, not the MLP, is what gives the model its memory).
+    :param sliding_window: Let each query attend to the ``mem_len`` steps before it and itself only,
+        in a segment as when acting, so training, the runner pass and acting compute one function.
     """
 
     def __init__(
@@ -165,6 +170,7 @@ class GTrXL(nn.Module):
         mem_len: int = 64,
         gate_bias: float = 2.0,
         mlp_dim: int | None = None,
+        sliding_window: bool = False,
     ) -> None:
         super().__init__()
         mlp_dim = d_model if mlp_dim is None else mlp_dim
@@ -184,6 +190,7 @@ class GTrXL(nn.Module):
         self.n_layers = n_layers
         self.n_heads = n_heads
         self.mem_len = mem_len
+        self.sliding_window = sliding_window
         self.input_proj = nn.Linear(input_dim, d_model)
         self.layers = nn.ModuleList(
             GTrXLBlock(d_model, n_heads, head_dim, mlp_dim, gate_bias) for _ in range(n_layers)
@@ -223,7 +230,8 @@ class GTrXL(nn.Module):
         query_ids = th.cumsum((episode_starts != 0).to(th.long), dim=0)
         key_ids = th.cat((memory.valid.to(th.long) - 1, query_ids), dim=0)
         distance = (th.arange(seg_len, device=device) + mem_slots)[:, None] - th.arange(n_keys, device=device)
-        mask = (query_ids.T[:, :, None] == key_ids.T[:, None, :]) & (distance >= 0)
+        in_reach = (distance >= 0) & (distance <= self.mem_len) if self.sliding_window else distance >= 0
+        mask = (query_ids.T[:, :, None] == key_ids.T[:, None, :]) & in_reach
         distances = th.arange(n_keys - 1, -1, -1, device=device, dtype=self.inv_freq.dtype)  # longest first
         phase = distances[:, None] * self.inv_freq
         pos_emb = th.cat((phase.sin(), phase.cos()), dim=-1)[:, : self.d_model]

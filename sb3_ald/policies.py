@@ -531,6 +531,8 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     :param mem_len: memory per layer (the paper: 64).
     :param gate_bias: update-gate bias (the paper: 2).
     :param mlp_dim: hidden width of each layer's MLP (default ``d_model``).
+    :param sliding_window: attend to ``mem_len`` steps back in training as in acting (see
+        :class:`~sb3_ald.gtrxl.GTrXL`); off by default, as the paper's Transformer-XL trains.
     """
 
     is_learner = True
@@ -547,6 +549,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
         mem_len: int = 64,
         gate_bias: float = 2.0,
         mlp_dim: int | None = None,
+        sliding_window: bool = False,
         **kwargs: Any,
     ) -> None:
         self.gtrxl_kwargs = dict(
@@ -557,6 +560,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
             mem_len=mem_len,
             gate_bias=gate_bias,
             mlp_dim=mlp_dim,
+            sliding_window=sliding_window,
         )
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 

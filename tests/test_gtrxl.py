@@ -8,7 +8,9 @@ D_MODEL = 32
 N_LAYERS = 2
 
 
-def make_model(mem_len: int = 16, gate_bias: float = 2.0, seed: int = 0) -> GTrXL:
+def make_model(
+    mem_len: int = 16, gate_bias: float = 2.0, seed: int = 0, sliding_window: bool = False
+) -> GTrXL:
     th.manual_seed(seed)
     model = GTrXL(
         INPUT_DIM,
@@ -18,6 +20,7 @@ def make_model(mem_len: int = 16, gate_bias: float = 2.0, seed: int = 0) -> GTrX
         head_dim=8,
         mem_len=mem_len,
         gate_bias=gate_bias,
+        sliding_window=sliding_window,
     )
     return model.double()
 
@@ -309,3 +312,33 @@ def test_invalid_arguments(name: str, kwargs: dict):
     kwargs = {"input_dim": INPUT_DIM, **kwargs}
     with pytest.raises(ValueError, match=name):
         GTrXL(**kwargs)
+
+
+def stepped_and_chunked(model: GTrXL, x: th.Tensor, starts: th.Tensor, chunk: int) -> tuple[th.Tensor, ...]:
+    """The same steps one at a time (acting) and in segments of ``chunk`` (training), from one memory."""
+    memory, steps = random_memory(model, x.shape[1]), []
+    state = memory
+    for t in range(x.shape[0]):
+        out, state = model(x[t : t + 1], state, starts[t : t + 1])
+        steps.append(out)
+    state, chunks = memory, []
+    for t in range(0, x.shape[0], chunk):
+        out, state = model(x[t : t + chunk], state, starts[t : t + chunk])
+        chunks.append(out)
+    return th.cat(steps), th.cat(chunks)
+
+
+@th.no_grad()
+@pytest.mark.parametrize("mem_len", [0, 3])
+def test_sliding_window_makes_segments_the_function_that_acts(mem_len):
+    x, starts = inputs(11, 3), no_starts(11, 3)
+    starts[6, 1] = 1.0
+    windowed = make_model(mem_len=mem_len, sliding_window=True)
+    for chunk in (4, 11):
+        stepped, chunked = stepped_and_chunked(windowed, x, starts, chunk)
+        th.testing.assert_close(chunked, stepped)
+    # Transformer-XL's own attention lets a segment's later steps see further back than acting does:
+    # from a full memory only the segment's first step has the keys it has when acting.
+    stepped, chunked = stepped_and_chunked(make_model(mem_len=mem_len), x, starts, 11)
+    th.testing.assert_close(chunked[:1], stepped[:1])
+    assert (chunked - stepped).abs().max() > 1e-3

@@ -27,6 +27,8 @@ POLICIES = {
     "lstm-net_arch": (LstmPolicy, HEAD_LAYERS),
     "gtrxl-net_arch": (GTrXLPolicy, {**SMALL_GTRXL, **HEAD_LAYERS}),
     "asymmetric-net_arch": (AsymmetricPolicy, {"critic_kwargs": SMALL_GTRXL, **HEAD_LAYERS}),
+    # a memory shorter than the test's sequences: acting equals the sequence pass through the window only
+    "gtrxl-sliding_window": (GTrXLPolicy, {**SMALL_GTRXL, "mem_len": 4, "sliding_window": True}),
 }
 
 
