@@ -95,3 +95,23 @@ def test_every_committed_run_has_todays_settings_so_the_report_shows_it():
     for record in records:
         today = {**external.settings(record["method"], record["env"]), "steps": record["config"]["steps"]}
         assert record["config"] == today, f"{record['env']} {record['method']} seed {record['seed']}"
+
+
+def test_the_objectives_table_weighs_the_winner_against_seed_noise_worst_seed_and_cost():
+    def record(method: str, seed: int, value: float, wall: float) -> dict:
+        return {
+            "env": "E-v0",
+            "method": method,
+            "seed": seed,
+            "env_steps": 10,
+            "eval_deterministic": value,
+            "wall_s": wall,
+        }
+
+    records = [record("ald", 0, 1.0, 10.0), record("ald", 1, 3.0, 10.0)]
+    records += [record("ald-ppo", 0, 4.0, 30.0), record("ald-ppo", 1, 0.0, 50.0)]
+    row = external.table(records).splitlines()[-1]
+    # means 2 and 2; population stds 1 and 2 over 2 seeds: sqrt(1/1 + 4/1); worst 1 and 0; 40 s / 10 s
+    assert row == "| E-v0 | 2.00 | 2.00 | neither | 0.00 | 2.24 | 1.00 / 0.00 | 4.00 |"
+    records[2]["eval_deterministic"] = 6.0  # PPO's mean 3
+    assert "| PPO | 1.00 | " in external.table(records).splitlines()[-1]

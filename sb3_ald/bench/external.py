@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import statistics
 import time
 from datetime import date
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -330,6 +331,16 @@ def run(
     return record
 
 
+class _Summary(NamedTuple):
+    """One method's row on one env: its seeds' mean, population std, worst, count and median wall-clock."""
+
+    mean: float
+    std: float
+    worst: float
+    n: int
+    wall: float
+
+
 def table(records: list[dict[str, Any]]) -> str:
     """Deterministic evaluation (mean +- std over seeds, the worst seed, and each) and wall-clock per env and
     method, the wall-clock also as a multiple of VMPO-LSTM's on that env; then, where ALD ran with both
@@ -339,7 +350,7 @@ def table(records: list[dict[str, Any]]) -> str:
         "| per seed | wall-clock s (median) | x VMPO-LSTM's wall-clock |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    means: dict[tuple[str, str], float] = {}
+    summary: dict[tuple[str, str], _Summary] = {}
     envs = dict.fromkeys(r["env"] for r in records)
     for env_id in envs:
         runs_of = {
@@ -352,7 +363,7 @@ def table(records: list[dict[str, Any]]) -> str:
                 continue
             returns = [r["eval_deterministic"] for r in runs]
             mean, std = statistics.mean(returns), statistics.pstdev(returns)
-            means[env_id, method] = mean
+            summary[env_id, method] = _Summary(mean, std, min(returns), len(returns), walls[method])
             seeds = " / ".join(f"{x:.2f}" for x in returns)
             returns_cell, worst = f"{mean:.2f} +- {std:.2f}", f"{min(returns):.2f}"
             cells = [
@@ -366,15 +377,36 @@ def table(records: list[dict[str, Any]]) -> str:
             ratio = f"{walls[method] / walls['vmpo-lstm']:.2f}" if "vmpo-lstm" in walls else ""
             cells += [seeds, f"{walls[method]:.0f}", ratio]
             lines.append(f"| {' | '.join(cells)} |")
-    both = [env_id for env_id in envs if {(env_id, "ald"), (env_id, "ald-ppo")} <= means.keys()]
+    both = [env_id for env_id in envs if {(env_id, "ald"), (env_id, "ald-ppo")} <= summary.keys()]
     if both:
-        lines += ["", "| env | ALD with V-MPO | ALD with PPO | the objective that won | by |"]
-        lines.append("|---|---|---|---|---|")
+        lines += [
+            "",
+            "| env | ALD with V-MPO | ALD with PPO | the objective that won | by "
+            "| standard error of the difference | worst seed (V-MPO / PPO) | PPO's wall-clock / V-MPO's |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for env_id in both:
-            vmpo, ppo = means[env_id, "ald"], means[env_id, "ald-ppo"]
-            winner = "PPO" if ppo > vmpo else "V-MPO" if vmpo > ppo else "neither"
-            lines.append(f"| {env_id} | {vmpo:.2f} | {ppo:.2f} | {winner} | {abs(ppo - vmpo):.2f} |")
+            lines.append(_objectives_row(env_id, summary[env_id, "ald"], summary[env_id, "ald-ppo"]))
     return "\n".join(lines) + "\n"
+
+
+def _objectives_row(env_id: str, vmpo: _Summary, ppo: _Summary) -> str:
+    """The winner by mean, with what a user weighs it against: the seeds' noise on the difference (a
+    difference inside it is not a win to build a preset on), the worst seeds and the cost."""
+    winner = "PPO" if ppo.mean > vmpo.mean else "V-MPO" if vmpo.mean > ppo.mean else "neither"
+    n_min = min(vmpo.n, ppo.n)
+    error = f"{math.sqrt(vmpo.std**2 / (vmpo.n - 1) + ppo.std**2 / (ppo.n - 1)):.2f}" if n_min > 1 else ""
+    cells = [
+        env_id,
+        f"{vmpo.mean:.2f}",
+        f"{ppo.mean:.2f}",
+        winner,
+        f"{abs(ppo.mean - vmpo.mean):.2f}",
+        error,
+        f"{vmpo.worst:.2f} / {ppo.worst:.2f}",
+        f"{ppo.wall / vmpo.wall:.2f}",
+    ]
+    return f"| {' | '.join(cells)} |"
 
 
 def _seed(record: dict[str, Any]) -> int:
