@@ -29,6 +29,10 @@ CartPoleNoVel-v1:
   clip_range: 0.2
   max_grad_norm: 0.5
 
+# PendulumNoVel-v1: the actor distilled twice as hard as the V-MPO entry's (rate 2e-3, 20 actor steps per
+# learner step): the learner learns from its actor's actions, and with 1e-3 at 10 it trailed so far that the
+# learner did not learn either (-1,211, learner -1,288, seed 0; 3 seeds -1,131). With these -660 / -604 / -423
+# in seeds 0-2 (experiments/results/probes/README.md, pendulum.jsonl).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: '{''norm_obs'': True, ''norm_reward'': False}'
@@ -38,7 +42,7 @@ PendulumNoVel-v1:
   batch_size: 8
   n_epochs: 10
   learning_rate: 0.0005
-  distill_learning_rate: 0.001
+  distill_learning_rate: 0.002
   vtrace_lambda: 0.95
   gamma: 0.9
   target_update_interval: 10
@@ -53,7 +57,7 @@ PendulumNoVel-v1:
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   learner_kl_coef: 0.0
   n_distill_workers: 1
-  target_dprl: 10.0
+  target_dprl: 20.0
   learner_objective: ppo
   n_minibatches: 4
   clip_range: 0.2
