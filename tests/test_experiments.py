@@ -5,6 +5,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -164,3 +165,23 @@ def test_the_ranking_probe_trains_both_algorithms_on_its_bandit():
     for algo in ("vmpo", "ppo"):
         record = probe.run(algo, k=3.0, f=4.0, seed=0, steps=320)
         assert record["algo"] == algo and -4.0 < record["score"] <= 0.0
+
+
+@pytest.mark.parametrize("sliding_window", [False, True])
+def test_act_vs_sequence_measures_the_context_a_rollout_adds_past_the_memory(sliding_window):
+    from helpers import load_experiment
+
+    from sb3_ald.policies import GTrXLPolicy
+
+    probe = load_experiment("act_vs_sequence")
+    env = gym.make("IMaze-9-v0")
+    th.manual_seed(0)
+    kwargs = dict(d_model=32, n_layers=1, n_heads=2, head_dim=8, mem_len=3, sliding_window=sliding_window)
+    policy = GTrXLPolicy(env.observation_space, env.action_space, lambda _: 1e-3, **kwargs)
+    obs = th.rand(16, 2, *env.observation_space.shape, generator=th.Generator().manual_seed(0))
+    starts = th.zeros(16, 2)
+    starts[0] = 1.0
+    actions = th.randint(0, env.action_space.n, (16, 2))
+    gap = probe.gap(policy, obs, starts, actions, segment=8)
+    assert gap["logit_gap_max_where_keys_fit"] < 1e-5
+    assert (gap["logit_gap_max"] < 1e-5) == sliding_window
