@@ -29,10 +29,13 @@ CartPoleNoVel-v1:
   clip_range: 0.2
   max_grad_norm: 0.5
 
-# PendulumNoVel-v1: the actor distilled twice as hard as the V-MPO entry's (rate 2e-3, 20 actor steps per
-# learner step): the learner learns from its actor's actions, and with 1e-3 at 10 it trailed so far that the
-# learner did not learn either (-1,211, learner -1,288, seed 0; 3 seeds -1,131). With these -660 / -604 / -423
-# in seeds 0-2 (experiments/results/probes/README.md, pendulum.jsonl).
+# PendulumNoVel-v1: the actor distilled at twice the V-MPO entry's rate with four times its actor steps per
+# learner step (2e-3 and 40, against 1e-3 and 10), from a replay of the last 80 trajectories (10 batches) instead of 400: the
+# learner learns from its actor's actions, and with 1e-3 at 10 the actor trailed so far that the learner did not
+# learn either (-1,211, learner -1,288, seed 0; 3 seeds -1,131); 400 trajectories of 128 steps span half the
+# run, so their targets were old. 5 seeds -480 / -527 / -371 / -271 / -640 (mean -458; V-MPO's entry -779), where
+# 2e-3 at 20 with the full replay scored -660 / -604 / -423 / -1,177 / -318 (experiments/results/external/,
+# probes in experiments/results/probes/README.md, pendulum.jsonl).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: '{''norm_obs'': True, ''norm_reward'': False}'
@@ -57,7 +60,8 @@ PendulumNoVel-v1:
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   learner_kl_coef: 0.0
   n_distill_workers: 1
-  target_dprl: 20.0
+  target_dprl: 40.0
+  replay_size: 80
   learner_objective: ppo
   n_minibatches: 4
   clip_range: 0.2
