@@ -16,22 +16,16 @@ action differs by more than 1e-4 (what ``train/rho_clipped`` counts as a clipped
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
-import yaml
+from probe import append_record, build, parse_overrides
 
-from sb3_ald import ALD, VMPO
-from sb3_ald.bench import external
 from sb3_ald.policies import RecurrentSequencePolicy
-from sb3_ald.preset import constructor_kwargs, load_preset
-from sb3_ald.registry import register_envs
 
-FAMILIES = {"ald": "ald", "gtrxl-ppo": "vmpo_gtrxl_ppo"}
+ALGOS = ("gtrxl-ppo", "ald")  # the models with a GTrXL
 NOISE = 1e-4  # as sb3_ald.learning.ppo counts a clipped ratio
 ROLLOUTS = 4
 
@@ -81,26 +75,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         prog="python experiments/act_vs_sequence.py", description=__doc__.split("\n")[0]
     )
-    parser.add_argument("--algo", choices=list(FAMILIES), default="gtrxl-ppo")
+    parser.add_argument("--algo", choices=ALGOS, default="gtrxl-ppo")
     parser.add_argument("--env", default="PendulumNoVel-v1")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=100_000, help="env steps trained first (0: as built)")
     parser.add_argument("--out", type=Path, default=Path("experiments/results/probes/act_vs_sequence.jsonl"))
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="constructor arguments (YAML)")
     args = parser.parse_args()
-    overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.overrides)}
-
-    register_envs(args.env)
-    method = "ald" if args.algo == "ald" else "gtrxl-ppo"
-    config = external.settings(method, args.env)
-    kwargs = {**constructor_kwargs(load_preset(FAMILIES[args.algo], "cpu", args.env)), **overrides}
-    kwargs.pop("n_envs", None)
-    env = external.make_envs(args.env, config["wrapper"], config["n_envs"], args.seed)
-    if config["normalize"] is not None:
-        from stable_baselines3.common.vec_env import VecNormalize
-
-        env = VecNormalize(env, **config["normalize"])
-    model = (ALD if args.algo == "ald" else VMPO)(env=env, seed=args.seed, async_learner=False, **kwargs)
+    overrides = parse_overrides(args.overrides)
+    model, kwargs = build(args.algo, args.env, args.seed, overrides)
     if args.steps:
         model.learn(args.steps)
     gtrxl = model.learner if args.algo == "ald" else model.policy
@@ -124,12 +107,7 @@ def main() -> None:
     run = {"algo": args.algo, "env": args.env, "seed": args.seed, "steps": args.steps, "overrides": overrides}
     measured = gap(gtrxl, th.stack(rows), th.stack(starts), th.stack(actions), segment)
     shape = {"n_steps": segment, "rollouts": ROLLOUTS, "mem_len": gtrxl.gtrxl.mem_len}
-    record = {**run, **shape, **measured, "date": time.strftime("%Y-%m-%d")}
-    line = json.dumps(record)
-    print(line, flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as f:
-        f.write(line + "\n")
+    append_record(args.out, {**run, **shape, **measured})
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -52,17 +53,38 @@ def _run_summary(history: list[dict[str, float]]) -> dict[str, float]:
     return summary
 
 
-def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = False, **overrides) -> dict:
+def build(algo: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[ALD | VMPO, dict[str, Any]]:
+    """The CPU entry of ``algo`` on ``env_id`` with ``overrides`` on top (``"lin_"`` schedules read as rl-zoo3
+    reads them), on the bench's envs and normalisation, the learner inline; and its constructor arguments."""
     register_envs(env_id)
     method, family = FAMILIES[algo]
     config = external.settings(method, env_id)
     env = external.make_envs(env_id, config["wrapper"], config["n_envs"], seed)
     if config["normalize"] is not None:
         env = VecNormalize(env, **config["normalize"])
-    kwargs = constructor_kwargs(load_preset(family, "cpu", env_id))
+    kwargs = constructor_kwargs({**load_preset(family, "cpu", env_id), **overrides})
     kwargs.pop("n_envs", None)
     cls = ALD if algo == "ald" else VMPO
-    model = cls(env=env, seed=seed, async_learner=False, **{**kwargs, **overrides})
+    return cls(env=env, seed=seed, async_learner=False, **kwargs), kwargs
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` arguments, each value read as YAML (so write 0.0005: YAML reads 5e-4 as a string)."""
+    return {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in items)}
+
+
+def append_record(path: Path, record: dict[str, Any]) -> None:
+    """Print ``record`` with today's date as one JSON line and append it to ``path``."""
+    line = json.dumps({**record, "date": time.strftime("%Y-%m-%d")})
+    print(line, flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(line + "\n")
+
+
+def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = False, **overrides) -> dict:
+    config = external.settings(FAMILIES[algo][0], env_id)
+    model, _ = build(algo, env_id, seed, overrides)
     history: list[dict[str, float]] = []
     model.objective.stats.listeners.append(history.append)
     began = time.perf_counter()
@@ -95,13 +117,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("experiments/results/ppo/probes.jsonl"))
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="constructor arguments (YAML)")
     args = parser.parse_args()
-    overrides = {k: yaml.safe_load(v) for k, v in (item.split("=", 1) for item in args.overrides)}
-    record = probe(args.algo, args.env, args.seed, args.steps, args.eval_learner, **overrides)
-    line = json.dumps({**record, "date": time.strftime("%Y-%m-%d")})
-    print(line, flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as f:
-        f.write(line + "\n")
+    overrides = parse_overrides(args.overrides)
+    append_record(args.out, probe(args.algo, args.env, args.seed, args.steps, args.eval_learner, **overrides))
 
 
 if __name__ == "__main__":
