@@ -7,8 +7,9 @@ The entry is the V-MPO CPU preset's (`ald_cpu.yml` or `vmpo_cpu.yml`; `--algo gt
 baseline's, `vmpo_gtrxl_ppo_cpu.yml`) with the overrides on top, the learner
 inline (one result per seed). It prints one JSON line (appended to --out): the deterministic return over 20
 episodes on an env seeded apart, the wall-clock, and the objective's statistics averaged over the last 50
-steps (PPO: clip fraction, approx KL to the target and its closed form, the share of V-trace's ratios
-clipped, entropy).
+steps that logged them (PPO: clip fraction, approx KL to the target and its closed form, the share of
+V-trace's ratios clipped, entropy; V-MPO: its KL to the target, the temperature eta, the top half's effective
+sample size; ALD: the actor's KL to its teacher at each distill step).
 With --eval-learner, ALD's learner is evaluated on the same episodes too: the gap to the actor is what
 distillation loses.
 """
@@ -30,13 +31,28 @@ from sb3_ald.bench import external
 from sb3_ald.preset import constructor_kwargs, load_preset
 from sb3_ald.registry import register_envs
 
-STATS = ("train/clip_fraction", "train/approx_kl", "train/kl_target", "train/rho_clipped", "train/entropy")
+#: the objective's statistics a line keeps (those it logged): PPO's, then V-MPO's (kl: categorical; kl_mean,
+#: kl_cov: the Gaussian's trust-region parts)
+STATS = (
+    "train/clip_fraction", "train/approx_kl", "train/kl_target", "train/rho_clipped", "train/entropy",
+    "train/kl", "train/kl_mean", "train/kl_cov", "train/eta", "train/top_ess",
+)  # fmt: skip
 #: --algo -> (bench external's method, the preset family): the V-MPO entries, or the GTrXL-PPO baseline's
 FAMILIES = {
     "ald": ("ald", "ald"),
     "vmpo": ("vmpo-lstm", "vmpo"),
     "gtrxl-ppo": ("gtrxl-ppo", "vmpo_gtrxl_ppo"),
 }
+
+
+def _last_means(history: list[dict[str, float]], keys: tuple[str, ...], n: int = 50) -> dict[str, float]:
+    """The mean of each of ``keys`` over the last ``n`` records that logged it."""
+    means = {}
+    for key in keys:
+        values = [record[key] for record in history if key in record][-n:]
+        if values:
+            means[key] = round(sum(values) / len(values), 4)
+    return means
 
 
 def _run_summary(history: list[dict[str, float]]) -> dict[str, float]:
@@ -87,6 +103,9 @@ def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = Fa
     model, _ = build(algo, env_id, seed, overrides)
     history: list[dict[str, float]] = []
     model.objective.stats.listeners.append(history.append)
+    distilled: list[dict[str, float]] = []  # ALD: how far each distill step finds the actor from its teacher
+    if algo == "ald":
+        model.distillation.distiller.stats.listeners.append(distilled.append)
     began = time.perf_counter()
     model.learn(steps)
     wall = time.perf_counter() - began
@@ -100,8 +119,8 @@ def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = Fa
         learner = {"eval_learner_deterministic": round(float(learner_mean), 2)}
     model.close()
     eval_env.close()
-    last = history[-50:]
-    stats = {key: round(sum(s.get(key, 0.0) for s in last) / max(len(last), 1), 4) for key in STATS}
+    stats = _last_means(history, STATS)
+    stats.update(_last_means(distilled, ("train/distill_policy_kl",)))
     actor = {"eval_deterministic": round(float(mean), 2)}
     return {"algo": algo, "env": env_id, "seed": seed, "steps": steps, "overrides": overrides,
             **actor, **learner, "wall_s": round(wall), **stats, **_run_summary(history)}  # fmt: skip
