@@ -124,7 +124,11 @@ CartPoleNoVel-v1:
 # entries: held to its lagging actor (at 1) the learner narrows its Gaussian more slowly (mean -736 without it).
 # CartPoleNoVel-v1 keeps the KL: without it 60 / 255 / 276 there (mean 197 against 385). 5 gradient steps per
 # batch (issue 34, 2026-12-22): mean -715 in 3 seeds against 10 steps' -736, at 1.72x VMPO-LSTM's wall-clock in
-# one queue (experiments/results/wallclock/same-queue-pendulum/).
+# one queue (experiments/results/wallclock/same-queue-pendulum/). The actor distilled at 2e-3 with 20 actor steps
+# per learner step from a replay of the last 80 trajectories (10 batches; was 1e-3, 10 and 400, whose 16,000 env
+# steps made old targets), as ALD with PPO's entry (issue 33, 2026-12-24): seeds 0-4 -253 / -254 / -285 / -504 /
+# -462 (mean -351) against -661 / -621 / -862 / -798 / -953 (mean -779), in 63-67 s a run against 54 s
+# (experiments/results/probes/README.md, pendulum_vmpo.jsonl).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -134,7 +138,7 @@ PendulumNoVel-v1:
   batch_size: 8
   n_epochs: 5
   learning_rate: !!float 5e-4
-  distill_learning_rate: !!float 1e-3
+  distill_learning_rate: !!float 2e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.95
   gamma: 0.9
@@ -147,7 +151,8 @@ PendulumNoVel-v1:
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   learner_kl_coef: 0.0
   n_distill_workers: 1
-  target_dprl: 10.0
+  target_dprl: 20.0
+  replay_size: 80
 
 # MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the default entry on MiniGrid's image alone (ImgObsWrapper;
 # its observation is a dict with a text mission). Not tuned yet (issue 13).

@@ -33,7 +33,7 @@ CartPoleNoVel-v1:
 # learner step (2e-3 and 40, against 1e-3 and 10), from a replay of the last 80 trajectories (10 batches) instead of 400: the
 # learner learns from its actor's actions, and with 1e-3 at 10 the actor trailed so far that the learner did not
 # learn either (-1,211, learner -1,288, seed 0; 3 seeds -1,131); 400 trajectories of 128 steps span half the
-# run, so their targets were old. 5 seeds -480 / -527 / -371 / -271 / -640 (mean -458; V-MPO's entry -779), where
+# run, so their targets were old. 5 seeds -480 / -527 / -371 / -271 / -640 (mean -458; V-MPO's entry -779 then, -351 with 2e-3 at 20 from the same replay), where
 # 2e-3 at 20 with the full replay scored -660 / -604 / -423 / -1,177 / -318 (experiments/results/external/,
 # probes in experiments/results/probes/README.md, pendulum.jsonl).
 PendulumNoVel-v1:
