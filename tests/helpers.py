@@ -312,8 +312,12 @@ if SPACES_ID not in gym.registry:
 
 
 def load_experiment(name: str) -> ModuleType:
-    """``experiments/<name>.py`` as a module: the scripts are not a package."""
-    path = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
+    """``experiments/<name>.py`` as a module: the scripts are not a package. Their folder goes on the path, as
+    ``python experiments/<name>.py`` puts it there, so a script's import of another resolves."""
+    folder = Path(__file__).resolve().parents[1] / "experiments"
+    if str(folder) not in sys.path:
+        sys.path.append(str(folder))
+    path = folder / f"{name}.py"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up

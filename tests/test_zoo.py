@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -263,6 +264,8 @@ def test_a_missing_env_package_is_named_with_its_extra(monkeypatch):
     from sb3_ald.zoo import _register_env_package
 
     monkeypatch.setitem(sys.modules, "popgym", None)  # what an install without popgym imports
+    for env_id in [env_id for env_id in gym.registry if env_id.startswith("popgym-")]:
+        monkeypatch.delitem(gym.registry, env_id)  # nor has it registered them (another test imported it)
     with pytest.raises(ImportError, match=r"sb3-ald\[benchmarks\]"):
         _register_env_package(["--algo", "ald", "--env", "popgym-RepeatPreviousEasy-v0"])
     _register_env_package(["--algo", "ald", "--env", "IMaze-9-v0"])  # ours need nothing
