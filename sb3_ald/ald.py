@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import HogwildAdam
-from sb3_ald.distillation import Distillation
+from sb3_ald.distillation import Distillation, distill_mode
 from sb3_ald.learning.objective import LossTerm
 from sb3_ald.policies import (
     POLICY_ALIASES,
@@ -55,7 +55,8 @@ class ALD(VMPO):
     :param learner_policy_kwargs: the learner's constructor arguments (``d_model``, ``n_layers``, ...);
         its features extractor is the actor's unless given here.
     :param n_distill_workers: N_D, distill threads; with 0 the learner's thread distills inline after
-        each update, up to the DpRL (as synchronous mode does).
+        each update, up to the DpRL. Synchronous learning (``async_learner=False``) distills in one thread
+        beside each update (any N_D > 0), deterministically (:mod:`sb3_ald.distillation`).
     :param replay_size: trajectories the distillation replay keeps (FIFO).
     :param distill_batch_size: trajectories per distill step (default: ``batch_size``).
     :param distill_policy_coef: alpha_pi, weight of KL(pi_A || pi_L).
@@ -150,7 +151,7 @@ class ALD(VMPO):
             n_workers=self.n_distill_workers,
             actor_update_interval=self.actor_update_interval,
             target_dprl=self.target_dprl,
-            inline=not self.async_learner or self.n_distill_workers == 0,
+            mode=distill_mode(self.async_learner, self.n_distill_workers),
             paced=self.learner_loop.paced,
             learning_rate=self._distill_lr,
             seed=self.seed,

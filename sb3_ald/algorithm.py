@@ -415,9 +415,9 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
 
     def _learner_update(self, batch: TrajectoryBatch) -> None:
         """The objective's update on one batch, at the learning rate of the current progress."""
-        self.objective.update(batch, self.lr_schedule(self._current_progress_remaining))
         for part in self.parts:
-            part.learned(batch)
+            part.before_update(batch)
+        self.objective.update(batch, self.lr_schedule(self._current_progress_remaining))
 
     def _count_update(self) -> None:
         self._n_updates += 1

@@ -1,31 +1,51 @@
 """Distillation, what ALD adds to the learner side: replay, pacing, distill workers, the actor's publishing.
 
 The runner hands each prepared batch to :meth:`Distillation.receive`, which keeps it in a FIFO replay and
-wakes the workers. ``n_workers`` threads (:class:`~sb3_ald.distill.Distiller`, HOGWILD!) distill the actor
-from replay samples, held to ``target_dprl`` against the learner by a :class:`~sb3_ald.sync.Pacer`; every
-``actor_update_interval`` distill steps the actor is published to the acting copy, its value head on the
-learner's PopArt statistics. The algorithm drives it through :class:`Part`'s hooks.
+wakes the workers. The actor is distilled (:class:`~sb3_ald.distill.Distiller`) from replay samples, held to
+``target_dprl`` against the learner by a :class:`~sb3_ald.sync.Pacer`; every ``actor_update_interval``
+distill steps the actor is published to the acting copy, its value head on the learner's PopArt statistics.
+The algorithm drives it through :class:`Part`'s hooks. Who distills is the :data:`DistillMode`:
+
+- ``"workers"``: ``n_workers`` HOGWILD! threads beside a learner thread. A batch counts as learned when its
+  update begins, so the workers distill its share while the learner updates on it; the learner waits after
+  the update until they have.
+- ``"beside"``: synchronous learning with one distill thread. When an update begins, the thread distills
+  the batch's share while the caller updates the learner, and the caller waits for it after the update and
+  then publishes. The replay, the actor and its statistics change only in that thread while it runs, so a
+  seed still gives one result; the two cores work at once instead of in turn.
+- ``"inline"``: no distill thread; the learner's thread distills the share after each update.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import AbstractContextManager, contextmanager
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 import torch as th
 from stable_baselines3.common.logger import Logger
 
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.channel import ParameterChannel, snapshot
-from sb3_ald.distill import Distiller, HogwildAdam
+from sb3_ald.distill import Distiller, DistillError, HogwildAdam
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import Throughput
 from sb3_ald.sync import Pacer, SharedExclusiveLock
 
-# DpRL of the inline mode when `target_dprl` is None: the calibration's 4 distill steps per update.
-_INLINE_DPRL = 4.0
+# DpRL of the synchronous modes when `target_dprl` is None: the calibration's 4 distill steps per update.
+_SYNCHRONOUS_DPRL = 4.0
+
+#: who distills the actor (the module's docstring says how each paces against the learner)
+DistillMode = Literal["workers", "beside", "inline"]
+
+
+def distill_mode(async_learner: bool, n_workers: int) -> DistillMode:
+    """The mode for a learner in its own thread or not, and ``n_workers`` distill threads."""
+    if n_workers == 0:
+        return "inline"
+    return "workers" if async_learner else "beside"
 
 
 class Part(Protocol):
@@ -43,8 +63,8 @@ class Part(Protocol):
     def check(self) -> None:
         """Re-raise what failed in the part's threads."""
 
-    def learned(self, batch: TrajectoryBatch) -> None:
-        """The learner updated on ``batch`` (in the learner's thread, timed as its work)."""
+    def before_update(self, batch: TrajectoryBatch) -> None:
+        """The learner is about to update on ``batch`` (in the learner's thread, timed as its work)."""
 
     def after_update(self) -> None:
         """After each learner update, outside its timed work (pacing)."""
@@ -61,14 +81,13 @@ class Part(Protocol):
 
 
 class Distillation:
-    """The actor distilled from the learner's target outputs, by ``n_workers`` threads or inline.
+    """The actor distilled from the learner's target outputs, by threads beside the learner or inline.
 
     :param actor: the actor (ALD's ``policy``), whose optimizer is a :class:`~sb3_ald.distill.HogwildAdam`.
     :param learner: the learner, whose PopArt statistics the published actor takes.
     :param channel: where the actor is published for the acting copy.
     :param params_lock: the algorithm's lock on parameter changes, held with the distill lock to publish.
-    :param inline: distill in the learner's thread after each update, up to the DpRL (synchronous
-        learning, or no workers).
+    :param mode: who distills (:data:`DistillMode`); ``"beside"`` uses one thread whatever ``n_workers``.
     :param paced: the learner loop's account of its time in ``after_update``, logged as its paced share.
     :param learning_rate: the distill rate now.
 
@@ -89,17 +108,20 @@ class Distillation:
         n_workers: int,
         actor_update_interval: int,
         target_dprl: float | None,
-        inline: bool,
+        mode: DistillMode,
         paced: Throughput,
         learning_rate: Callable[[], float],
         seed: int | None,
     ) -> None:
         assert isinstance(actor.optimizer, HogwildAdam), "the actor's optimizer must be a HogwildAdam"
         self.actor, self.learner, self.channel, self.params_lock = actor, learner, channel, params_lock
-        self.actor_update_interval, self.inline, self.paced = actor_update_interval, inline, paced
-        self.n_threads = 0 if inline else n_workers
+        if mode not in get_args(DistillMode):
+            raise ValueError(f"mode must be one of {get_args(DistillMode)}, got {mode!r}")
+        self.actor_update_interval, self.mode, self.paced = actor_update_interval, mode, paced
+        self.n_threads = {"workers": n_workers, "beside": 1, "inline": 0}[mode]
         self.replay = ReplayBuffer(replay_size, seed=seed)
-        self.pacer = Pacer(_INLINE_DPRL if target_dprl is None and inline else target_dprl)
+        synchronous = mode != "workers"
+        self.pacer = Pacer(_SYNCHRONOUS_DPRL if target_dprl is None and synchronous else target_dprl)
         self.lock = SharedExclusiveLock()  # workers apply under its shared side, snapshots take it whole
         self.distiller = Distiller(
             actor,
@@ -114,6 +136,10 @@ class Distillation:
             after_step=self._after_step,
             learning_rate=learning_rate,
         )
+        self._beside: ThreadPoolExecutor | None = None  # "beside": the distill thread, while learn() runs
+        self._share: Future[None] | None = None  # its distilling of the batch being learned
+        self._steps_before_share = 0
+        self._stopping = threading.Event()
 
     # the runner's sink
     def receive(self, batch: TrajectoryBatch) -> None:
@@ -136,8 +162,14 @@ class Distillation:
         return self.channel.publish(rescaled_actor)
 
     def _after_step(self, count: int) -> None:
-        if count % self.actor_update_interval == 0:
+        # beside the learner's update, the caller publishes after it: the learner's statistics are final then
+        if self.mode != "beside" and count % self.actor_update_interval == 0:
             self.publish_actor()
+
+    def _distill_share(self) -> None:
+        """Distill steps until the DpRL holds (or training stops)."""
+        while not self._stopping.is_set() and self.pacer.distill_behind() and self.distiller.step():
+            pass
 
     @property
     def dprl(self) -> float:
@@ -147,27 +179,47 @@ class Distillation:
     # the Part hooks
     def start(self) -> None:
         self.pacer.open()
-        if not self.inline:
+        self._stopping.clear()
+        if self.mode == "workers":
             self.distiller.start()
+        elif self.mode == "beside":
+            self._beside = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sb3-ald-distill")
 
     def stop(self) -> None:
+        self._stopping.set()  # a share being distilled beside the learner ends after its current step
         self.pacer.close()  # wakes the learner and the workers wherever they wait on each other
         self.distiller.stop()
+        beside, self._beside, self._share = self._beside, None, None
+        if beside is not None:
+            beside.shutdown(wait=True)
 
     def check(self) -> None:
         self.distiller.check()
 
-    def learned(self, batch: TrajectoryBatch) -> None:
+    def before_update(self, batch: TrajectoryBatch) -> None:
+        """Count the batch as learned, so that its share is distilled while the learner updates on it."""
         self.pacer.add_learned(batch.n_steps * batch.n_trajectories)
+        if self.mode == "beside":
+            assert self._beside is not None and self._share is None, "a share is distilled per update"
+            self._steps_before_share = self.distiller.steps
+            self._share = self._beside.submit(self._distill_share)
 
     def after_update(self) -> None:
-        """Inline, distill up to the DpRL; with workers, wait while they are behind (woken by their
-        progress, or by training stopping)."""
-        if self.inline:
-            while self.pacer.distill_behind() and self.distiller.step():
-                pass
-            return
-        self.pacer.wait_for_distillation()
+        """Distill the batch's share inline, or wait until the thread beside the learner or the workers
+        have (woken by their progress, or by training stopping)."""
+        if self.mode == "inline":
+            self._distill_share()
+        elif self.mode == "workers":
+            self.pacer.wait_for_distillation()
+        elif self._share is not None:
+            share, self._share = self._share, None
+            try:
+                share.result()
+            except Exception as error:
+                raise DistillError(f"the distill thread failed: {error!r}") from error
+            interval = self.actor_update_interval
+            if self.distiller.steps // interval > self._steps_before_share // interval:
+                self.publish_actor()
 
     def record(self, logger: Logger) -> None:
         for key, value in self.distiller.stats.pop().items():

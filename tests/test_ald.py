@@ -135,6 +135,29 @@ def test_synchronous_dprl_and_determinism():
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
 
 
+def test_distilling_beside_a_synchronous_update_computes_what_distilling_after_it_does():
+    """Synchronous learning distills each batch's share in a thread while the caller updates the learner on
+    it. With the acting copy refreshed once per update (K_A = the share's 2 steps), both orders compute the
+    same, bit for bit: the thread touches nothing the update reads, and publishes wait for the update."""
+    runs = []
+    for workers in (0, 1):
+        threads: set[str] = set()
+        model = make_ald(
+            async_learner=False, n_distill_workers=workers, target_dprl=2.0, actor_update_interval=2,
+            torch_threads=1,
+        )  # fmt: skip
+        distiller = model.distillation.distiller
+        distiller.stats.listeners.append(lambda _, seen=threads: seen.add(threading.current_thread().name))
+        model.learn(512)
+        assert worker_threads() == []
+        runs.append((params(model.policy), params(model.learner), distiller.steps, threads))
+    (actor_inline, learner_inline, steps_inline, inline), (actor, learner, steps, beside) = runs
+    assert inline == {"MainThread"} and len(beside) == 1 and next(iter(beside)).startswith("sb3-ald-distill")
+    assert steps == steps_inline > 0
+    th.testing.assert_close(actor, actor_inline, rtol=0, atol=0)
+    th.testing.assert_close(learner, learner_inline, rtol=0, atol=0)
+
+
 def test_without_distill_threads_the_learner_thread_distills_inline():
     model = make_ald(n_distill_workers=0, target_dprl=3.0)
     actor = params(model.policy)
@@ -332,8 +355,9 @@ def test_logged_keys(tmp_path):
     assert expected <= keys
 
 
-def test_a_distill_worker_exception_stops_learn():
-    model = make_ald()
+@pytest.mark.parametrize("async_learner", [True, False])
+def test_a_distill_worker_exception_stops_learn(async_learner):
+    model = make_ald(async_learner=async_learner)
 
     def broken():
         raise FloatingPointError("distill boom")

@@ -152,7 +152,7 @@ def test_profile_splits_a_run_into_components_that_add_up(tmp_path):
     assert set(seconds) == {"env", "acting", "runner", *learner, "distillation", "logging", "other"}
     assert all(seconds[name] > 0 for name in ("env", "acting", "runner", "learner forward", "distillation"))
     assert sum(seconds.values()) == pytest.approx(result["profiled_s"])
-    assert result["n_updates"] > 0 and result["threaded_wall_s"] > 0
+    assert result["n_updates"] > 0 and result["threaded_wall_s"] > 0 and result["synchronous_wall_s"] > 0
     table = (tmp_path / "IMaze-9-v0_ald.md").read_text()
     assert "| learner backward + optimizer |" in table and "Threaded" in table
 

@@ -4,8 +4,9 @@
         [--learner-objective vmpo] [--out experiments/results/profile]
 
 The run is the CPU preset's entry for the env (``from_preset("cpu", env)``), learning inline
-(``async_learner=False``) so that every component runs in the main thread, one after the other, under
-Python's profiler; the seconds of each component are the cumulative times of the functions that do it:
+(``async_learner=False``, and ALD distilling inline too: ``n_distill_workers=0``) so that every component
+runs in the main thread, one after the other, under Python's profiler; the seconds of each component are
+the cumulative times of the functions that do it:
 
 - ``env``: the envs' own steps (``VecEnv.step``, VecNormalize included);
 - ``acting``: the acting copy's forward passes and the rollout's bookkeeping (the rest of ``collect``);
@@ -17,8 +18,9 @@ Python's profiler; the seconds of each component are the cumulative times of the
 - ``other``: everything else (callbacks, batching, the profiler's own cost).
 
 The profiler slows Python's own calls, not torch's kernels; the shares, not the seconds, compare.
-A second run without the profiler, with the learner in its own thread as by default, gives the
-wall-clock and what the learner thread did (busy, idle for want of data, waiting on the distill workers).
+Two runs without the profiler give the wall-clock: synchronous (``async_learner=False``, as the external
+bench trains, ALD distilling beside each update), and with the learner in its own thread as by default,
+with what that thread did (busy, idle for want of data, waiting on the distill workers).
 """
 
 from __future__ import annotations
@@ -74,7 +76,8 @@ def profile_run(
 ) -> dict[str, Any]:
     """Seconds per component of one inline run under the profiler, and the wall-clock of a threaded one."""
     overrides: dict[str, Any] = {} if learner_objective is None else {"learner_objective": learner_objective}
-    model = _build(algo, env_id, seed, async_learner=False, **overrides)
+    inline = {"n_distill_workers": 0} if algo == "ald" else {}
+    model = _build(algo, env_id, seed, async_learner=False, **inline, **overrides)
     profiler = cProfile.Profile()
     began = time.perf_counter()
     try:
@@ -88,6 +91,13 @@ def profile_run(
     seconds = {name: _cumulative(stats, functions) for name, functions in _components().items()}
     seconds["acting"] = _cumulative(stats, (VecEnvActing.collect, PoolActing.collect)) - seconds["env"]
     seconds["other"] = total - sum(seconds.values())
+    synchronous = _build(algo, env_id, seed, async_learner=False, **overrides)
+    began = time.perf_counter()
+    try:
+        synchronous.learn(steps)
+    finally:
+        synchronous.close()
+    synchronous_wall = time.perf_counter() - began
     model = _build(algo, env_id, seed, **overrides)  # as users run it: the learner in its own thread
     began = time.perf_counter()
     try:
@@ -103,6 +113,7 @@ def profile_run(
         "env_steps": steps,
         "profiled_s": total,
         "components_s": seconds,
+        "synchronous_wall_s": synchronous_wall,
         "threaded_wall_s": wall,
         "threaded_learner": {
             "busy_s": loop.work.total_seconds,
@@ -131,7 +142,8 @@ def markdown(result: dict[str, Any]) -> str:
     lines += [
         f"| total | {total:.1f} | 100% |",
         "",
-        f"Threaded (as by default), without the profiler: {result['threaded_wall_s']:.1f} s; the learner "
+        f"Synchronous, without the profiler: {result['synchronous_wall_s']:.1f} s. Threaded (as by "
+        f"default), without the profiler: {result['threaded_wall_s']:.1f} s; the learner "
         f"thread busy {learner['busy_s']:.1f} s, idle {learner['idle_s']:.1f} s, waiting on the distill "
         f"workers {learner['paced_s']:.1f} s; {result['n_updates']} updates.",
     ]
