@@ -10,9 +10,12 @@ The algorithm drives it through :class:`Part`'s hooks. Who distills is the :data
   update begins, so the workers distill its share while the learner updates on it; the learner waits after
   the update until they have.
 - ``"beside"``: synchronous learning with one distill thread. When an update begins, the thread distills
-  the batch's share while the caller updates the learner, and the caller waits for it after the update and
-  then publishes. The replay, the actor and its statistics change only in that thread while it runs, so a
-  seed still gives one result; the two cores work at once instead of in turn.
+  the batch's share while the caller updates the learner, up to the first step that is due to publish: a
+  publish takes the learner's PopArt statistics, so it waits for the update, and the steps after it for the
+  publish. After the update the caller publishes and distills the rest of the share, as ``"inline"`` does.
+  The update reads nothing that distillation writes, so this computes what ``"inline"`` computes, bit for
+  bit; the two cores work at once instead of in turn. Where a share ends on a publish (the DpRL's steps per
+  update a multiple of ``actor_update_interval``, or dividing it) all of it runs beside the update.
 - ``"inline"``: no distill thread; the learner's thread distills the share after each update.
 """
 
@@ -137,8 +140,8 @@ class Distillation:
             learning_rate=learning_rate,
         )
         self._beside: ThreadPoolExecutor | None = None  # "beside": the distill thread, while learn() runs
-        self._share: Future[None] | None = None  # its distilling of the batch being learned
-        self._steps_before_share = 0
+        self._share: Future[bool] | None = None  # its distilling of the batch being learned
+        self._beside_update = False  # the thread is distilling beside an update: publishes wait for it
         self._stopping = threading.Event()
 
     # the runner's sink
@@ -162,14 +165,24 @@ class Distillation:
         return self.channel.publish(rescaled_actor)
 
     def _after_step(self, count: int) -> None:
-        # beside the learner's update, the caller publishes after it: the learner's statistics are final then
-        if self.mode != "beside" and count % self.actor_update_interval == 0:
+        if count % self.actor_update_interval == 0 and not self._beside_update:
             self.publish_actor()
 
     def _distill_share(self) -> None:
         """Distill steps until the DpRL holds (or training stops)."""
         while not self._stopping.is_set() and self.pacer.distill_behind() and self.distiller.step():
             pass
+
+    def _distill_beside_update(self) -> bool:
+        """Distill steps until the DpRL holds or a step is due to publish, which waits for the update;
+        whether one is."""
+        while not self._stopping.is_set() and self.pacer.distill_behind():
+            applied = self.distiller.steps
+            if not self.distiller.step():
+                return False
+            if self.distiller.steps > applied and self.distiller.steps % self.actor_update_interval == 0:
+                return True
+        return False
 
     @property
     def dprl(self) -> float:
@@ -201,8 +214,8 @@ class Distillation:
         self.pacer.add_learned(batch.n_steps * batch.n_trajectories)
         if self.mode == "beside":
             assert self._beside is not None and self._share is None, "a share is distilled per update"
-            self._steps_before_share = self.distiller.steps
-            self._share = self._beside.submit(self._distill_share)
+            self._beside_update = True
+            self._share = self._beside.submit(self._distill_beside_update)
 
     def after_update(self) -> None:
         """Distill the batch's share inline, or wait until the thread beside the learner or the workers
@@ -214,12 +227,14 @@ class Distillation:
         elif self._share is not None:
             share, self._share = self._share, None
             try:
-                share.result()
+                publish_due = share.result()
             except Exception as error:
                 raise DistillError(f"the distill thread failed: {error!r}") from error
-            interval = self.actor_update_interval
-            if self.distiller.steps // interval > self._steps_before_share // interval:
+            finally:
+                self._beside_update = False
+            if publish_due:
                 self.publish_actor()
+            self._distill_share()
 
     def record(self, logger: Logger) -> None:
         for key, value in self.distiller.stats.pop().items():

@@ -135,16 +135,18 @@ def test_synchronous_dprl_and_determinism():
     th.testing.assert_close(runs[0][1], runs[1][1], rtol=0, atol=0)
 
 
-def test_distilling_beside_a_synchronous_update_computes_what_distilling_after_it_does():
-    """Synchronous learning distills each batch's share in a thread while the caller updates the learner on
-    it. With the acting copy refreshed once per update (K_A = the share's 2 steps), both orders compute the
-    same, bit for bit: the thread touches nothing the update reads, and publishes wait for the update."""
+@pytest.mark.parametrize("actor_update_interval", [1, 2, 3])
+def test_distilling_beside_a_synchronous_update_computes_what_distilling_after_it_does(actor_update_interval):
+    """Synchronous learning distills each batch's share (2 steps here) in a thread while the caller updates
+    the learner on it, up to a step due to publish (every K_A steps), and the caller does the rest after the
+    update. Both orders compute the same, bit for bit: the thread touches nothing the update reads, and
+    publishes, which take the learner's statistics, wait for the update, as the steps after them do."""
     runs = []
     for workers in (0, 1):
         threads: set[str] = set()
         model = make_ald(
-            async_learner=False, n_distill_workers=workers, target_dprl=2.0, actor_update_interval=2,
-            torch_threads=1,
+            async_learner=False, n_distill_workers=workers, target_dprl=2.0,
+            actor_update_interval=actor_update_interval, torch_threads=1,
         )  # fmt: skip
         distiller = model.distillation.distiller
         distiller.stats.listeners.append(lambda _, seen=threads: seen.add(threading.current_thread().name))
@@ -152,7 +154,7 @@ def test_distilling_beside_a_synchronous_update_computes_what_distilling_after_i
         assert worker_threads() == []
         runs.append((params(model.policy), params(model.learner), distiller.steps, threads))
     (actor_inline, learner_inline, steps_inline, inline), (actor, learner, steps, beside) = runs
-    assert inline == {"MainThread"} and len(beside) == 1 and next(iter(beside)).startswith("sb3-ald-distill")
+    assert inline == {"MainThread"} and any(name.startswith("sb3-ald-distill") for name in beside)
     assert steps == steps_inline > 0
     th.testing.assert_close(actor, actor_inline, rtol=0, atol=0)
     th.testing.assert_close(learner, learner_inline, rtol=0, atol=0)
