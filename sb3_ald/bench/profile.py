@@ -71,40 +71,37 @@ def _build(algo: str, env_id: str, seed: int, **overrides: Any) -> Any:
     return cls.from_preset("cpu", env_id, seed=seed, **overrides)
 
 
+def _timed_learn(model: Any, steps: int, profiler: cProfile.Profile | None = None) -> float:
+    """Seconds of one ``learn(steps)`` (under ``profiler`` if given); the model is closed after it."""
+    began = time.perf_counter()
+    try:
+        if profiler is None:
+            model.learn(steps)
+        else:
+            profiler.runcall(model.learn, steps)
+    finally:
+        model.close()
+    return time.perf_counter() - began
+
+
 def profile_run(
     env_id: str, algo: str, steps: int, seed: int = 0, learner_objective: str | None = None
 ) -> dict[str, Any]:
     """Seconds per component of one inline run under the profiler, and the wall-clock of a threaded one."""
     overrides: dict[str, Any] = {} if learner_objective is None else {"learner_objective": learner_objective}
     inline = {"n_distill_workers": 0} if algo == "ald" else {}
-    model = _build(algo, env_id, seed, async_learner=False, **inline, **overrides)
     profiler = cProfile.Profile()
-    began = time.perf_counter()
-    try:
-        profiler.runcall(model.learn, steps)
-    finally:
-        model.close()
-    total = time.perf_counter() - began
+    model = _build(algo, env_id, seed, async_learner=False, **inline, **overrides)
+    total = _timed_learn(model, steps, profiler)
     stats = pstats.Stats(profiler)
     from sb3_ald.acting import PoolActing, VecEnvActing
 
     seconds = {name: _cumulative(stats, functions) for name, functions in _components().items()}
     seconds["acting"] = _cumulative(stats, (VecEnvActing.collect, PoolActing.collect)) - seconds["env"]
     seconds["other"] = total - sum(seconds.values())
-    synchronous = _build(algo, env_id, seed, async_learner=False, **overrides)
-    began = time.perf_counter()
-    try:
-        synchronous.learn(steps)
-    finally:
-        synchronous.close()
-    synchronous_wall = time.perf_counter() - began
+    synchronous_wall = _timed_learn(_build(algo, env_id, seed, async_learner=False, **overrides), steps)
     model = _build(algo, env_id, seed, **overrides)  # as users run it: the learner in its own thread
-    began = time.perf_counter()
-    try:
-        model.learn(steps)
-    finally:
-        model.close()
-    wall = time.perf_counter() - began
+    wall = _timed_learn(model, steps)
     loop = model.learner_loop
     return {
         "env": env_id,
