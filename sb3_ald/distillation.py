@@ -168,19 +168,15 @@ class Distillation:
         if count % self.actor_update_interval == 0 and not self._beside_update:
             self.publish_actor()
 
-    def _distill_share(self) -> None:
-        """Distill steps until the DpRL holds (or training stops)."""
-        while not self._stopping.is_set() and self.pacer.distill_behind() and self.distiller.step():
-            pass
-
-    def _distill_beside_update(self) -> bool:
-        """Distill steps until the DpRL holds or a step is due to publish, which waits for the update;
-        whether one is."""
+    def _distill_share(self, until_publish: bool = False) -> bool:
+        """Distill steps until the DpRL holds (or training stops); with ``until_publish``, also stop after a
+        step due to publish (beside an update, the publish waits for it). Whether it stopped for one."""
         while not self._stopping.is_set() and self.pacer.distill_behind():
             applied = self.distiller.steps
             if not self.distiller.step():
                 return False
-            if self.distiller.steps > applied and self.distiller.steps % self.actor_update_interval == 0:
+            count = self.distiller.steps
+            if until_publish and count > applied and count % self.actor_update_interval == 0:
                 return True
         return False
 
@@ -215,7 +211,7 @@ class Distillation:
         if self.mode == "beside":
             assert self._beside is not None and self._share is None, "a share is distilled per update"
             self._beside_update = True
-            self._share = self._beside.submit(self._distill_beside_update)
+            self._share = self._beside.submit(self._distill_share, until_publish=True)
 
     def after_update(self) -> None:
         """Distill the batch's share inline, or wait until the thread beside the learner or the workers
