@@ -97,12 +97,12 @@ def test_the_cartpole_novel_entry_normalises_observations_at_rl_zoo3s_budget(nam
 @pytest.mark.parametrize("name", SMALL_BUDGET)
 def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(name, env_id):
     """The settings the side-by-side benchmark measured there (RepeatPrevious fell back to ``default:``);
-    ALD's on the velocity-only cart-pole: 5 gradient steps per batch and a one-layer learner (issue 34)."""
+    ALD's on the two cart-pole tasks: 5 gradient steps per batch and a one-layer learner (issue 34)."""
     pytest.importorskip("popgym")
 
     config = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())
     expected = dict(config["default"])
-    if name.startswith("ald") and "VelocityOnly" in env_id:
+    if name.startswith("ald") and "CartPole" in env_id:
         expected["n_epochs"] = 5
         expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "n_layers": 1}
     assert config[env_id] == expected

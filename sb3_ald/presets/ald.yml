@@ -193,18 +193,20 @@ popgym-RepeatPreviousEasy-v0:
 
 # popgym's cart-pole memory tasks (sb3-ald[benchmarks]): the pole's position only, with noise, and its
 # velocities only (popgym spells that id VelocityOnlyCartpole; sb3-ald registers the CartPole spelling
-# as the same env). The default entry's settings (experiments/results/external/external.md), but for the
-# velocity-only task's 5 gradient steps per batch and a one-layer learner (issue 34, 2026-12-22): 1.00 in 3
-# seeds in 55 s a run, 1.40x VMPO-LSTM's wall-clock in one queue, where the default's settings took 155 s
-# (3.3x). NoisyPosition and RepeatPrevious keep the default's: with 5 steps they scored 0.24 (seed 0, against
-# 0.32) and -0.47 (seed 1, against 1.00) (experiments/results/wallclock/epochs/).
+# as the same env). The default entry's settings (experiments/results/external/external.md), but for 5
+# gradient steps per batch and a one-layer learner (issue 34): on the velocity-only task 1.00 in 3 seeds in
+# 55 s a run, 1.40x VMPO-LSTM's wall-clock in one queue, where the default's settings took 155 s (3.3x)
+# (2026-12-22); on the noisy-position task 0.25 over 5 seeds (worst 0.23) in 70 s a run, 1.23x VMPO-LSTM's,
+# where the default's scored 0.25 (worst 0.21) in 119 s, 2.38x (2026-12-24,
+# experiments/results/wallclock/noisy-position-one-layer/). RepeatPrevious keeps the default's: with 5 steps
+# it scored -0.47 (seed 1, against 1.00) (experiments/results/wallclock/epochs/).
 popgym-NoisyPositionOnlyCartPoleEasy-v0:
   policy: LstmPolicy
   n_envs: 8
   n_timesteps: !!float 1e5
   n_steps: 20
   batch_size: 8
-  n_epochs: 10
+  n_epochs: 5
   learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.8
@@ -212,7 +214,7 @@ popgym-NoisyPositionOnlyCartPoleEasy-v0:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs: {d_model: 64, n_layers: 1, n_heads: 4, head_dim: 16, mem_len: 32}
   n_distill_workers: 1
   target_dprl: 10.0
 
