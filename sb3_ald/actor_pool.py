@@ -159,13 +159,13 @@ class _Control:
 def start_method_server() -> None:
     """Start the forkserver now rather than in the first ``learn()`` (it imports torch, about 2 s, once
     per Python process); benchmarks call it so that no method's wall-clock pays for it."""
-    if _context().get_start_method() == "forkserver":
+    if process_context().get_start_method() == "forkserver":
         from multiprocessing import forkserver
 
         forkserver.ensure_running()
 
 
-def _context() -> Any:
+def process_context() -> Any:
     """forkserver where the platform has it: actors and SubprocVecEnv workers fork from a server that
     imported torch and SB3 once (else each imports them itself: seconds and hundreds of MB apiece)."""
     if "forkserver" in mp.get_all_start_methods():
@@ -179,8 +179,8 @@ def _context() -> Any:
 
 
 def preloaded_start_method() -> str:
-    """The start method of :func:`_context`, with its preload set, for SB3's SubprocVecEnv."""
-    return _context().get_start_method()
+    """The start method of :func:`process_context`, with its preload set, for SB3's SubprocVecEnv."""
+    return process_context().get_start_method()
 
 
 def _actor_main(
@@ -240,7 +240,7 @@ class ProcessActorPool(ActorPool):
 
     def start(self, params: dict[str, th.Tensor], version: int) -> None:
         exit_if_reimporting_main()
-        self._ctx = _context()
+        self._ctx = process_context()
         self._params = SharedParameters(params, version, self._ctx)
         self._control = _Control(self.n_actors, self._ctx)
         self._processes: list[Any] = [None] * self.n_actors

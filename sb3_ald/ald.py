@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import HogwildAdam
-from sb3_ald.distillation import Distillation, distill_mode
+from sb3_ald.distillation import DISTILL_IN, Distillation, distill_mode
 from sb3_ald.learning.objective import LossTerm
 from sb3_ald.policies import (
     POLICY_ALIASES,
@@ -44,7 +44,6 @@ _NOT_PASSED = ("self", "policy", "env", "_init_setup_model")  # VMPO's parameter
 _VMPO_DEFAULTS = {name: p.default for name, p in inspect.signature(VMPO.__init__).parameters.items()}
 
 
-
 class ALD(VMPO):
     """Actor-Learner Distillation over SB3's on-policy loop. Beside its own arguments it takes every one
     of :class:`~sb3_ald.vmpo.VMPO`'s (``learning_rate``, ``n_steps``, ...: the keys of
@@ -57,6 +56,11 @@ class ALD(VMPO):
     :param n_distill_workers: N_D, distill threads; with 0 the learner's thread distills inline after
         each update, up to the DpRL. Synchronous learning (``async_learner=False``) distills in one thread
         beside each update (any N_D > 0), deterministically (:mod:`sb3_ald.distillation`).
+    :param distill_in: where the distill workers run. ``"threads"``: threads of this process.
+        ``"process"``: one process of its own (any N_D > 0) that distills beside each update, the actor's
+        parameters and the replay in shared memory, as deterministically as synchronous threads: on two
+        cores it keeps the distill steps' small ops from taking turns with the update's on the interpreter
+        lock. It starts with each ``learn()``, so the script needs the ``if __name__ == "__main__":`` guard.
     :param replay_size: trajectories the distillation replay keeps (FIFO).
     :param distill_batch_size: trajectories per distill step (default: ``batch_size``).
     :param distill_policy_coef: alpha_pi, weight of KL(pi_A || pi_L).
@@ -81,6 +85,7 @@ class ALD(VMPO):
         (LstmPolicy, "ald"),
     )
     distill_learning_rate: float | None = None  # what models saved before the setting existed load with
+    distill_in: str = "threads"  # likewise
 
     def __init__(
         self,
@@ -89,6 +94,7 @@ class ALD(VMPO):
         learner_policy: str | type[RecurrentSequencePolicy] = "GTrXLPolicy",
         learner_policy_kwargs: dict[str, Any] | None = None,
         n_distill_workers: int = 8,
+        distill_in: str = "threads",
         replay_size: int | None = None,
         distill_batch_size: int | None = None,
         distill_policy_coef: float = 1.0,
@@ -106,6 +112,8 @@ class ALD(VMPO):
         replay_size = 50 * batch_size if replay_size is None else replay_size
         distill_batch_size = batch_size if distill_batch_size is None else distill_batch_size
         check_int("n_distill_workers", n_distill_workers, 0)
+        if distill_in not in DISTILL_IN:
+            raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
         check_int("replay_size", replay_size, batch_size, bound=f"batch_size ({batch_size})")
         check_int("distill_batch_size", distill_batch_size, 1)
         check_int("actor_update_interval", actor_update_interval, 1)
@@ -119,6 +127,7 @@ class ALD(VMPO):
         check_positive("target_dprl", target_dprl, allow_none=True)
         self.learner_policy_kwargs = dict(learner_policy_kwargs or {})
         self.n_distill_workers = n_distill_workers
+        self.distill_in = distill_in
         self.replay_size = replay_size
         self.distill_batch_size = distill_batch_size
         self.distill_policy_coef = distill_policy_coef
@@ -151,7 +160,7 @@ class ALD(VMPO):
             n_workers=self.n_distill_workers,
             actor_update_interval=self.actor_update_interval,
             target_dprl=self.target_dprl,
-            mode=distill_mode(self.async_learner, self.n_distill_workers),
+            mode=distill_mode(self.async_learner, self.n_distill_workers, self.distill_in),
             paced=self.learner_loop.paced,
             learning_rate=self._distill_lr,
             seed=self.seed,
@@ -181,7 +190,6 @@ class ALD(VMPO):
             return explicit
         default = inspect.signature(self.policy_class.__init__).parameters.get("features_extractor_class")
         return None if default is None or default.default is inspect.Parameter.empty else default.default
-
 
 
 def _full_signature(init: Callable[..., None]) -> inspect.Signature:

@@ -9,7 +9,7 @@ from typing import Any, NamedTuple
 import torch as th
 
 from sb3_ald.observations import Obs, assign_obs, cat_obs, map_obs
-from sb3_ald.policies import assign_state, cat_states, index_state
+from sb3_ald.policies import assign_state, cat_states, index_state, map_state
 
 # Fields indexed [T(+1), B, ...] (batch on axis 1), and those indexed [B] (axis 0).
 _TIME_MAJOR = (
@@ -135,6 +135,21 @@ class ReplaySample(NamedTuple):
     target_logits: th.Tensor  # [T, n, A]
     target_values: th.Tensor  # [T, n], unnormalised: the actor normalises them with its current statistics
 
+    def select(self, index: th.Tensor) -> ReplaySample:
+        """The trajectories ``index``: one gather per field."""
+        index = index.to(self.episode_starts.device)
+        tensors = [map_obs(lambda x: x.index_select(1, index), x) for x in (*self[:2], *self[3:])]
+        return ReplaySample(
+            tensors[0], tensors[1], index_state(self.initial_state, index), tensors[2], tensors[3]
+        )
+
+    def share_memory_(self) -> ReplaySample:
+        """Move every tensor into shared memory, in place (a no-op for those already there)."""
+        for field in (*self[:2], *self[3:]):
+            map_obs(lambda x: x.share_memory_(), field)
+        map_state(self.initial_state, lambda x: x.share_memory_())
+        return self
+
 
 class ReplayBuffer:
     """FIFO of the most recent `capacity` trajectories with the learner runner's targets; thread-safe.
@@ -169,10 +184,10 @@ class ReplayBuffer:
         n = rollout.n_trajectories
         if n > self.capacity:
             keep = th.arange(n - self.capacity, n)
-            fields, n = _sample_fields(fields, keep), self.capacity
+            fields, n = fields.select(keep), self.capacity
         with self._lock:
             if self._storage is None:
-                self._storage = _sample_fields(fields, th.zeros(self.capacity, dtype=th.long))
+                self._storage = fields.select(th.zeros(self.capacity, dtype=th.long))
             slots = (self._next + th.arange(n)) % self.capacity
             for stored, new in zip(
                 self._storage[:2] + self._storage[3:], fields[:2] + fields[3:], strict=True
@@ -207,13 +222,19 @@ class ReplayBuffer:
         with self._lock:
             if self._storage is None:
                 return None
-            index = th.randint(self._count, (n,), generator=self._generator)
-            return _sample_fields(self._storage, index)
+            return self._storage.select(self._draw(n))
 
+    def sample_index(self, n: int) -> th.Tensor | None:
+        """Where :meth:`sample` would take its `n` trajectories from (it draws the same), or None while the
+        buffer is empty: a process that shares :meth:`shared_storage` gathers the sample itself."""
+        with self._lock:
+            return None if self._storage is None else self._draw(n)
 
-def _sample_fields(sample: ReplaySample, index: th.Tensor) -> ReplaySample:
-    index = index.to(sample.episode_starts.device)
-    tensors = [map_obs(lambda x: x.index_select(1, index), x) for x in (*sample[:2], *sample[3:])]
-    return ReplaySample(
-        tensors[0], tensors[1], index_state(sample.initial_state, index), tensors[2], tensors[3]
-    )
+    def shared_storage(self) -> ReplaySample | None:
+        """The ring itself, moved into shared memory, or None while the buffer is empty. Adds write into it
+        in place; :meth:`load_state_dict` replaces it."""
+        with self._lock:
+            return None if self._storage is None else self._storage.share_memory_()
+
+    def _draw(self, n: int) -> th.Tensor:
+        return th.randint(self._count, (n,), generator=self._generator)

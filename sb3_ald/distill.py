@@ -12,10 +12,12 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterable
+from contextlib import AbstractContextManager
+from typing import NamedTuple
 
 import torch as th
 
-from sb3_ald.buffers import ReplayBuffer
+from sb3_ald.buffers import ReplayBuffer, ReplaySample
 from sb3_ald.losses import (
     MAX_SKIPPED_IN_A_ROW,
     NonFiniteError,
@@ -91,6 +93,61 @@ class HogwildAdam(th.optim.Optimizer):
         return loss
 
 
+class StepOutcome(NamedTuple):
+    """What one distill step did, for the one who counts it (the step may have run in another process)."""
+
+    applied: bool  # False: its loss or gradients were not finite, so nothing was applied
+    policy_kl: float
+    value_loss: float
+    agent_steps: int
+    seconds: float
+    target_range: tuple[float, float]  # the sample's target values, for the error a run of skips raises
+
+
+class DistillStep:
+    """The arithmetic of one distill step: the actor's losses on a replay sample and their Adam step.
+
+    It keeps no count, so a distill process runs it on the actor's shared parameters and the caller's
+    :class:`Distiller` accounts for what it did.
+    """
+
+    def __init__(
+        self, actor: RecurrentSequencePolicy, optimizer: HogwildAdam, policy_coef: float, value_coef: float
+    ) -> None:
+        self.actor, self.optimizer = actor, optimizer
+        self.policy_coef, self.value_coef = policy_coef, value_coef
+        self._params = list(actor.parameters())
+
+    def __call__(
+        self, batch: ReplaySample, learning_rate: float, guard: Callable[[], AbstractContextManager]
+    ) -> StepOutcome:
+        """Compute the step on ``batch`` and, if finite, apply it at ``learning_rate`` inside ``guard()``."""
+        began = time.perf_counter()
+        out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
+        policy_kl = self.actor.action_dist.kl(out.logits, batch.target_logits).mean()
+        # the targets are stored unnormalised: normalise them with the actor's current statistics
+        value_loss = value_distillation_loss(out.values, self.actor.value_net.normalise(batch.target_values))
+        loss = self.policy_coef * policy_kl + self.value_coef * value_loss
+        grads = th.autograd.grad(loss, self._params, allow_unused=True)
+        applied = all_finite([loss, *grads])
+        if applied:
+            for group in self.optimizer.param_groups:
+                group["lr"] = learning_rate
+            with guard():
+                self.optimizer.apply(list(grads))
+            target_range = (0.0, 0.0)
+        else:
+            target_range = (batch.target_values.min().item(), batch.target_values.max().item())
+        return StepOutcome(
+            applied,
+            policy_kl.item(),
+            value_loss.item(),
+            batch.target_values.numel(),
+            time.perf_counter() - began,
+            target_range,
+        )
+
+
 class Distiller:
     """Distill steps on the actor, inline or from `n_workers` threads.
 
@@ -126,12 +183,10 @@ class Distiller:
         after_step: Callable[[int], None],
         learning_rate: Callable[[], float],
     ) -> None:
-        self.actor, self.optimizer, self.replay = actor, optimizer, replay
-        self.batch_size, self.policy_coef, self.value_coef = batch_size, policy_coef, value_coef
-        self.n_workers = n_workers
+        self.replay, self.batch_size, self.n_workers = replay, batch_size, n_workers
+        self.compute = DistillStep(actor, optimizer, policy_coef, value_coef)
         self.pacer, self.lock = pacer, lock
-        self._after_step, self._learning_rate = after_step, learning_rate
-        self._params = list(actor.parameters())
+        self._after_step, self.learning_rate = after_step, learning_rate
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._count_lock = threading.Lock()
@@ -147,42 +202,34 @@ class Distiller:
         batch = self.replay.sample(self.batch_size)
         if batch is None:
             return False
-        began = time.perf_counter()
-        out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
-        policy_kl = self.actor.action_dist.kl(out.logits, batch.target_logits).mean()
-        # the targets are stored unnormalised: normalise them with the actor's current statistics
-        value_loss = value_distillation_loss(out.values, self.actor.value_net.normalise(batch.target_values))
-        loss = self.policy_coef * policy_kl + self.value_coef * value_loss
-        grads = th.autograd.grad(loss, self._params, allow_unused=True)
-        agent_steps = batch.target_values.numel()
-        if not all_finite([loss, *grads]):
+        self.account(self.compute(batch, self.learning_rate(), self.lock.shared))
+        return True
+
+    def account(self, outcome: StepOutcome) -> None:
+        """Count a step that ran (here or in a distill process): the pacer, the statistics, the skips."""
+        if not outcome.applied:
             with self._count_lock:
                 self.skipped += 1
                 self._skipped_in_a_row += 1
                 if self._skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW:
+                    low, high = outcome.target_range
                     raise NonFiniteError(
                         f"{self._skipped_in_a_row} distill steps in a row had a non-finite loss or gradient "
-                        f"(policy KL {policy_kl.item()}, value loss {value_loss.item()}; target values in "
-                        f"[{batch.target_values.min().item()}, {batch.target_values.max().item()}])"
+                        f"(policy KL {outcome.policy_kl}, value loss {outcome.value_loss}; target values in "
+                        f"[{low}, {high}])"
                     )
-            self.pacer.add_distilled(agent_steps)  # counted as done, so pacing cannot stall on it
-            return True
-        lr = self._learning_rate()
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-        with self.lock.shared():
-            self.optimizer.apply(list(grads))
+            self.pacer.add_distilled(outcome.agent_steps)  # counted as done, so pacing cannot stall on it
+            return
         with self._count_lock:
             self.steps += 1
             self._skipped_in_a_row = 0
             count = self.steps
-        self.work.add(time.perf_counter() - began, agent_steps)
-        self.pacer.add_distilled(agent_steps)
+        self.work.add(outcome.seconds, outcome.agent_steps)
+        self.pacer.add_distilled(outcome.agent_steps)
         self.stats.record(
-            {"train/distill_policy_kl": policy_kl.item(), "train/distill_value_loss": value_loss.item()}
+            {"train/distill_policy_kl": outcome.policy_kl, "train/distill_value_loss": outcome.value_loss}
         )
         self._after_step(count)
-        return True
 
     def start(self) -> None:
         self._stop.clear()

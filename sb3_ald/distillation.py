@@ -16,6 +16,10 @@ The algorithm drives it through :class:`Part`'s hooks. Who distills is the :data
   The update reads nothing that distillation writes, so this computes what ``"inline"`` computes, bit for
   bit; the two cores work at once instead of in turn. Where a share ends on a publish (the DpRL's steps per
   update a multiple of ``actor_update_interval``, or dividing it) all of it runs beside the update.
+- ``"process"``: as ``"beside"``, but the steps beside the update run in a child process
+  (:class:`~sb3_ald.distill_process.DistillProcess`), so that they do not take turns with the update's
+  small ops on the interpreter lock. The caller draws their samples before the update, in the order the
+  thread would, and counts what they did after it, so this too computes what ``"inline"`` computes.
 - ``"inline"``: no distill thread; the learner's thread distills the share after each update.
 """
 
@@ -24,7 +28,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 from typing import Any, Literal, Protocol, get_args
 
 import torch as th
@@ -33,6 +37,7 @@ from stable_baselines3.common.logger import Logger
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distill import Distiller, DistillError, HogwildAdam
+from sb3_ald.distill_process import DistillProcess
 from sb3_ald.policies import RecurrentSequencePolicy
 from sb3_ald.stats import Throughput
 from sb3_ald.sync import Pacer, SharedExclusiveLock
@@ -41,13 +46,20 @@ from sb3_ald.sync import Pacer, SharedExclusiveLock
 _SYNCHRONOUS_DPRL = 4.0
 
 #: who distills the actor (the module's docstring says how each paces against the learner)
-DistillMode = Literal["workers", "beside", "inline"]
+DistillMode = Literal["workers", "beside", "process", "inline"]
+#: where distill workers run: threads of this process, or one process of their own beside each update
+DISTILL_IN = ("threads", "process")
 
 
-def distill_mode(async_learner: bool, n_workers: int) -> DistillMode:
-    """The mode for a learner in its own thread or not, and ``n_workers`` distill threads."""
+def distill_mode(async_learner: bool, n_workers: int, distill_in: str = "threads") -> DistillMode:
+    """The mode for a learner in its own thread or not, ``n_workers`` distill workers, and where they run
+    (:data:`DISTILL_IN`)."""
+    if distill_in not in DISTILL_IN:
+        raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
     if n_workers == 0:
         return "inline"
+    if distill_in == "process":
+        return "process"
     return "workers" if async_learner else "beside"
 
 
@@ -121,7 +133,7 @@ class Distillation:
         if mode not in get_args(DistillMode):
             raise ValueError(f"mode must be one of {get_args(DistillMode)}, got {mode!r}")
         self.actor_update_interval, self.mode, self.paced = actor_update_interval, mode, paced
-        self.n_threads = {"workers": n_workers, "beside": 1, "inline": 0}[mode]
+        self.n_threads = {"workers": n_workers, "beside": 1, "process": 1, "inline": 0}[mode]
         self.replay = ReplayBuffer(replay_size, seed=seed)
         synchronous = mode != "workers"
         self.pacer = Pacer(_SYNCHRONOUS_DPRL if target_dprl is None and synchronous else target_dprl)
@@ -143,6 +155,9 @@ class Distillation:
         self._share: Future[bool] | None = None  # its distilling of the batch being learned
         self._beside_update = False  # the thread is distilling beside an update: publishes wait for it
         self._stopping = threading.Event()
+        self._process = DistillProcess(actor, policy_coef, value_coef) if mode == "process" else None
+        self._submitted = ExitStack()  # "process": the distill lock's shared side while steps are out
+        self._submitted_lock = threading.Lock()  # released by the learner, or by stop() after a failure
 
     # the runner's sink
     def receive(self, batch: TrajectoryBatch) -> None:
@@ -180,6 +195,49 @@ class Distillation:
                 return True
         return False
 
+    def _steps_beside(self) -> int:
+        """How many steps ``_distill_share(until_publish=True)`` would take, if none is skipped."""
+        storage = self.replay.shared_storage()
+        if storage is None:
+            return 0
+        step_size = storage.target_values.shape[0] * self.distiller.batch_size
+        due = self.actor_update_interval - self.distiller.steps % self.actor_update_interval
+        return min(self.pacer.steps_behind(step_size), due)
+
+    def _submit_beside(self) -> None:
+        """Send the child the steps beside this update, drawn as the thread of "beside" would draw them."""
+        assert self._process is not None
+        indices = []
+        for _ in range(self._steps_beside()):
+            index = self.replay.sample_index(self.distiller.batch_size)
+            assert index is not None
+            indices.append(index.tolist())
+        if indices:
+            storage = self.replay.shared_storage()
+            assert storage is not None
+            self._submitted.enter_context(self.lock.shared())  # a save waits for the child's steps
+            self._process.submit(storage, indices, self.distiller.learning_rate())
+
+    def _count_beside(self) -> None:
+        """Wait for the child's steps and count them, in order (a step due to publish publishes)."""
+        if self._process is None or not self._process.in_flight:
+            return
+        try:
+            outcomes = self._process.outcomes()
+        finally:
+            self._release_submitted()
+        for outcome in outcomes:
+            self.distiller.account(outcome)
+
+    def _release_submitted(self) -> None:
+        with self._submitted_lock:
+            self._submitted.close()
+
+    @property
+    def process(self) -> DistillProcess | None:
+        """The child of mode ``"process"``, else None."""
+        return self._process
+
     @property
     def dprl(self) -> float:
         """Actor agent steps distilled per learner agent step, so far."""
@@ -193,6 +251,8 @@ class Distillation:
             self.distiller.start()
         elif self.mode == "beside":
             self._beside = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sb3-ald-distill")
+        elif self._process is not None:
+            self._process.start()
 
     def stop(self) -> None:
         self._stopping.set()  # a share being distilled beside the learner ends after its current step
@@ -201,6 +261,9 @@ class Distillation:
         beside, self._beside, self._share = self._beside, None, None
         if beside is not None:
             beside.shutdown(wait=True)
+        if self._process is not None:
+            self._process.stop()
+            self._release_submitted()
 
     def check(self) -> None:
         self.distiller.check()
@@ -212,11 +275,16 @@ class Distillation:
             assert self._beside is not None and self._share is None, "a share is distilled per update"
             self._beside_update = True
             self._share = self._beside.submit(self._distill_share, until_publish=True)
+        elif self.mode == "process":
+            self._submit_beside()
 
     def after_update(self) -> None:
         """Distill the batch's share inline, or wait until the thread beside the learner or the workers
         have (woken by their progress, or by training stopping)."""
         if self.mode == "inline":
+            self._distill_share()
+        elif self.mode == "process":
+            self._count_beside()
             self._distill_share()
         elif self.mode == "workers":
             self.pacer.wait_for_distillation()

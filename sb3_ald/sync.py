@@ -68,6 +68,15 @@ class Pacer:
         """Whether distillation is below the target (the learner should wait for it)."""
         return self.target is not None and self.ratio < self.target
 
+    def steps_behind(self, step_size: int) -> int:
+        """Distill steps of ``step_size`` agent steps each until :meth:`distill_behind` turns False."""
+        if self.target is None or not self.learned:
+            return 0
+        steps, distilled = 0, self.distilled
+        while distilled / self.learned < self.target:  # the ratio's own arithmetic, so the count is exact
+            steps, distilled = steps + 1, distilled + step_size
+        return steps
+
     def _may_distill(self) -> bool:
         if not self._has_data:
             return False

@@ -38,7 +38,7 @@ from stable_baselines3.common.monitor import Monitor
 
 import sb3_ald  # noqa: F401
 from sb3_ald.actor import ActorLoop, ActorSpec, numpy_state, torch_state, trajectory_batch
-from sb3_ald.actor_pool import ActorPoolError, ProcessActorPool, SharedParameters, _context
+from sb3_ald.actor_pool import ActorPoolError, ProcessActorPool, SharedParameters, process_context
 from sb3_ald.ald import ALD
 from sb3_ald.bench.step_count import STEPS_KEY, register_counted
 from sb3_ald.policies import AsymmetricPolicy, GTrXLPolicy, LstmPolicy
@@ -197,7 +197,7 @@ def test_states_round_trip_through_numpy():
 def test_shared_parameters_reach_an_actor_whole_and_versioned():
     actor = ActorLoop(spec(), actor_id=0, seed=0)
     other = LstmPolicy(spec().observation_space, spec().action_space, lambda _: 0)
-    ctx = _context()
+    ctx = process_context()
     shared, lock = SharedParameters(actor.policy.state_dict(), version=1, ctx=ctx), ctx.Lock()
     shared.read_into(actor, lock)
     assert actor.version == 1
@@ -209,7 +209,7 @@ def test_shared_parameters_reach_an_actor_whole_and_versioned():
 
 
 def test_concurrent_publishes_never_reach_a_reader_half_written():
-    ctx = _context()
+    ctx = process_context()
     tensors = {f"w{i}": th.zeros(100_000) for i in range(4)}  # big enough that a copy takes a while
     shared = SharedParameters(tensors, version=0, ctx=ctx)
     lock, stop, counts = ctx.Lock(), ctx.Event(), ctx.RawArray("q", 2)
@@ -239,7 +239,7 @@ def test_concurrent_publishes_never_reach_a_reader_half_written():
 
 
 def test_a_reader_killed_holding_its_lock_does_not_block_the_writer():
-    ctx = _context()
+    ctx = process_context()
     shared = SharedParameters({"w": th.zeros(3)}, version=1, ctx=ctx)
     lock, held = ctx.Lock(), ctx.Event()
     reader = ctx.Process(target=hold_lock, args=(lock, held), daemon=True)

@@ -393,6 +393,7 @@ def test_keyboard_interrupt_and_close_leave_nothing_running():
         ({"target_dprl": 0.0}, "target_dprl"),
         ({"actor_update_interval": 0}, "actor_update_interval"),
         ({"distill_learning_rate": 0.0}, "distill_learning_rate"),
+        ({"distill_in": "thread"}, "distill_in"),
     ],
 )
 def test_bad_arguments(kwargs, name):

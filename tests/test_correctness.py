@@ -354,12 +354,13 @@ def test_huge_rewards_stop_training_with_the_batch_statistics(async_learner):
 
 
 # ---------------------------------------------------------------------- exact resume
-@pytest.mark.parametrize("algo", ["ald", "vmpo"])
+@pytest.mark.parametrize("algo", ["ald", "ald-process", "vmpo"])
 def test_save_load_and_replay_resume_bit_identically(tmp_path, algo):
     def make():
         env = vec_env(3)
-        if algo == "ald":
-            return make_ald(env=env, async_learner=False)
+        if algo.startswith("ald"):
+            distill_in = "process" if algo == "ald-process" else "threads"
+            return make_ald(env=env, async_learner=False, distill_in=distill_in)
         return VMPO(
             "AsymmetricPolicy",
             env,
@@ -370,7 +371,7 @@ def test_save_load_and_replay_resume_bit_identically(tmp_path, algo):
             policy_kwargs={"critic_kwargs": SMALL_LEARNER},
         )
 
-    cls = ALD if algo == "ald" else VMPO
+    cls = ALD if algo.startswith("ald") else VMPO
     whole = make()
     whole.learn(480)
     split = make()
@@ -381,6 +382,6 @@ def test_save_load_and_replay_resume_bit_identically(tmp_path, algo):
     resumed.load_replay_buffer(tmp_path / "resume")
     resumed.learn(240, reset_num_timesteps=False)
     assert resumed.num_timesteps == whole.num_timesteps
-    modules = ["policy"] + (["learner"] if algo == "ald" else [])
+    modules = ["policy"] + (["learner"] if algo.startswith("ald") else [])
     for name in modules:
         th.testing.assert_close(params(getattr(resumed, name)), params(getattr(whole, name)), rtol=0, atol=0)

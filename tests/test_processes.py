@@ -9,13 +9,17 @@ from sb3_ald.processes import UNGUARDED_MESSAGE
 
 
 @pytest.mark.parametrize(
-    "arguments",
-    [pytest.param("n_envs=2", marks=pytest.mark.slow), 'n_envs=2, actors="processes"'],
-    ids=["SubprocVecEnv", "actor processes"],
+    "model",
+    [
+        pytest.param('VMPO("LstmPolicy", "CartPole-v1", n_envs=2)', marks=pytest.mark.slow),
+        'VMPO("LstmPolicy", "CartPole-v1", n_envs=2, actors="processes")',
+        'ALD("LstmPolicy", "CartPole-v1", batch_size=1, n_steps=8, distill_in="process", async_learner=0)',
+    ],
+    ids=["SubprocVecEnv", "actor processes", "a distill process"],
 )
-def test_a_script_without_the_main_guard_gets_one_error_that_says_what_to_do(tmp_path, arguments):
+def test_a_script_without_the_main_guard_gets_one_error_that_says_what_to_do(tmp_path, model):
     script = tmp_path / "train.py"
-    script.write_text(f'from sb3_ald import VMPO\nVMPO("LstmPolicy", "CartPole-v1", {arguments}).learn(9)\n')
+    script.write_text(f"from sb3_ald import ALD, VMPO\n{model}.learn(64)\n")
     done = subprocess.run(
         [sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=300
     )
