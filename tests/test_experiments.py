@@ -97,7 +97,8 @@ def test_the_cartpole_novel_entry_normalises_observations_at_rl_zoo3s_budget(nam
 @pytest.mark.parametrize("name", SMALL_BUDGET)
 def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(name, env_id):
     """The settings the side-by-side benchmark measured there (RepeatPrevious fell back to ``default:``);
-    ALD's on the two cart-pole tasks: 5 gradient steps per batch and a one-layer learner (issue 34)."""
+    ALD's on the two cart-pole tasks: 5 gradient steps per batch and a one-layer learner, on RepeatPrevious
+    6 steps, a memory of 8 and a distill process (issue 34)."""
     pytest.importorskip("popgym")
 
     config = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())
@@ -105,6 +106,9 @@ def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(
     if name.startswith("ald") and "CartPole" in env_id:
         expected["n_epochs"] = 5
         expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "n_layers": 1}
+    if name.startswith("ald") and "RepeatPrevious" in env_id:
+        expected.update(n_epochs=6, distill_in="process")
+        expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "mem_len": 8}
     assert config[env_id] == expected
     algo_class = ALD if name.startswith("ald") else VMPO
     preset = "cpu" if name.endswith("_cpu") else "paper"

@@ -171,15 +171,17 @@ MiniGrid-MemoryS7-v0:
   target_dprl: 10.0
 
 # popgym's RepeatPreviousEasy (sb3-ald[benchmarks]; popgym registers its ids when imported): the default
-# entry's settings, which solve it: 1.00 in 3 seeds at 100k env steps, RecurrentPPO 0.50 (0.99 / 1.00 / -0.49;
-# experiments/results/external/external.md).
+# entry's settings but for 6 gradient steps per batch, a memory of 8 steps (the recall reaches back 4) and
+# distillation in a process of its own beside each update (issue 34): 1.00 in 5 seeds at 100k env steps in
+# 64 s a run, 1.76x VMPO-LSTM's wall-clock in one queue, where the default's settings also scored 1.00 in 5
+# seeds in 109 s, 2.78x (experiments/results/wallclock/repeat-previous-shorter-memory/); RecurrentPPO 0.50.
 popgym-RepeatPreviousEasy-v0:
   policy: LstmPolicy
   n_envs: 8
   n_timesteps: !!float 1e5
   n_steps: 20
   batch_size: 8
-  n_epochs: 10
+  n_epochs: 6
   learning_rate: !!float 1e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.8
@@ -187,8 +189,9 @@ popgym-RepeatPreviousEasy-v0:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 8}
   n_distill_workers: 1
+  distill_in: process
   target_dprl: 10.0
 
 # popgym's cart-pole memory tasks (sb3-ald[benchmarks]): the pole's position only, with noise, and its
@@ -198,8 +201,8 @@ popgym-RepeatPreviousEasy-v0:
 # 55 s a run, 1.40x VMPO-LSTM's wall-clock in one queue, where the default's settings took 155 s (3.3x)
 # (2026-12-22); on the noisy-position task 0.25 over 5 seeds (worst 0.23) in 70 s a run, 1.23x VMPO-LSTM's,
 # where the default's scored 0.25 (worst 0.21) in 119 s, 2.38x (2026-12-24,
-# experiments/results/wallclock/noisy-position-one-layer/). RepeatPrevious keeps the default's: with 5 steps
-# it scored -0.47 (seed 1, against 1.00) (experiments/results/wallclock/epochs/).
+# experiments/results/wallclock/noisy-position-one-layer/). RepeatPrevious takes 6 steps and a shorter memory
+# instead: with 5 steps at this rate it scored -0.47 (seed 1, against 1.00) (experiments/results/wallclock/epochs/).
 popgym-NoisyPositionOnlyCartPoleEasy-v0:
   policy: LstmPolicy
   n_envs: 8
