@@ -34,7 +34,7 @@ from typing import Any, Literal, Protocol, get_args
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
+from sb3_ald.buffers import ReplayBuffer, ReplaySample, TrajectoryBatch
 from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distill import Distiller, DistillError, HogwildAdam
 from sb3_ald.distill_process import DistillProcess
@@ -195,11 +195,8 @@ class Distillation:
                 return True
         return False
 
-    def _steps_beside(self) -> int:
+    def _steps_beside(self, storage: ReplaySample) -> int:
         """How many steps ``_distill_share(until_publish=True)`` would take, if none is skipped."""
-        storage = self.replay.shared_storage()
-        if storage is None:
-            return 0
         step_size = storage.target_values.shape[0] * self.distiller.batch_size
         due = self.actor_update_interval - self.distiller.steps % self.actor_update_interval
         return min(self.pacer.steps_behind(step_size), due)
@@ -207,14 +204,15 @@ class Distillation:
     def _submit_beside(self) -> None:
         """Send the child the steps beside this update, drawn as the thread of "beside" would draw them."""
         assert self._process is not None
+        storage = self.replay.shared_storage()
+        if storage is None:
+            return
         indices = []
-        for _ in range(self._steps_beside()):
+        for _ in range(self._steps_beside(storage)):
             index = self.replay.sample_index(self.distiller.batch_size)
             assert index is not None
             indices.append(index.tolist())
         if indices:
-            storage = self.replay.shared_storage()
-            assert storage is not None
             self._submitted.enter_context(self.lock.shared())  # a save waits for the child's steps
             self._process.submit(storage, indices, self.distiller.learning_rate())
 
