@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.checks import check_int, check_positive
 from sb3_ald.distill import HogwildAdam
-from sb3_ald.distillation import DISTILL_IN, Distillation, distill_mode
+from sb3_ald.distillation import Distillation, check_distill_in, distill_mode
 from sb3_ald.learning.objective import LossTerm
 from sb3_ald.policies import (
     POLICY_ALIASES,
@@ -112,8 +112,7 @@ class ALD(VMPO):
         replay_size = 50 * batch_size if replay_size is None else replay_size
         distill_batch_size = batch_size if distill_batch_size is None else distill_batch_size
         check_int("n_distill_workers", n_distill_workers, 0)
-        if distill_in not in DISTILL_IN:
-            raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
+        check_distill_in(distill_in)
         check_int("replay_size", replay_size, batch_size, bound=f"batch_size ({batch_size})")
         check_int("distill_batch_size", distill_batch_size, 1)
         check_int("actor_update_interval", actor_update_interval, 1)

@@ -51,11 +51,16 @@ DistillMode = Literal["workers", "beside", "process", "inline"]
 DISTILL_IN = ("threads", "process")
 
 
+def check_distill_in(distill_in: str) -> None:
+    """Refuse what ``distill_in`` cannot be, naming what it takes."""
+    if distill_in not in DISTILL_IN:
+        raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
+
+
 def distill_mode(async_learner: bool, n_workers: int, distill_in: str = "threads") -> DistillMode:
     """The mode for a learner in its own thread or not, ``n_workers`` distill workers, and where they run
     (:data:`DISTILL_IN`)."""
-    if distill_in not in DISTILL_IN:
-        raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
+    check_distill_in(distill_in)
     if n_workers == 0:
         return "inline"
     if distill_in == "process":
