@@ -123,7 +123,9 @@ CartPoleNoVel-v1:
 # per learner step from a replay of the last 80 trajectories (10 batches; was 1e-3, 10 and 400, whose 16,000 env
 # steps made old targets), as ALD with PPO's entry (issue 33, 2026-12-24): seeds 0-4 -253 / -254 / -285 / -504 /
 # -462 (mean -351) against -661 / -621 / -862 / -798 / -953 (mean -779), in 63-67 s a run against 54 s
-# (experiments/results/probes/README.md, pendulum_vmpo.jsonl).
+# (experiments/results/probes/README.md, pendulum_vmpo.jsonl). Distillation in a process of its own beside
+# each update (issue 34, 2026-12-24): the same returns to the digit in 57 s a run, 1.72x VMPO-LSTM's wall-clock
+# in one queue, against 62 s and 1.99x (experiments/results/wallclock/pendulum-distill-process/).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -146,6 +148,7 @@ PendulumNoVel-v1:
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   learner_kl_coef: 0.0
   n_distill_workers: 1
+  distill_in: process
   target_dprl: 20.0
   replay_size: 80
 
