@@ -182,7 +182,7 @@ MiniGrid-MemoryS7-v0:
 # entry's settings but for 6 gradient steps per batch, a memory of 8 steps (the recall reaches back 4) and
 # distillation in a process of its own beside each update (issue 34): 1.00 in 5 seeds at 100k env steps in
 # 64 s a run, 1.76x VMPO-LSTM's wall-clock in one queue, where the default's settings also scored 1.00 in 5
-# seeds in 109 s, 2.78x (experiments/results/wallclock/repeat-previous-shorter-memory/); RecurrentPPO 0.50.
+# seeds in 109 s, 2.78x (experiments/results/wallclock/repeat-previous-shorter-memory/); RecurrentPPO 0.40 in 5 seeds.
 popgym-RepeatPreviousEasy-v0:
   policy: LstmPolicy
   n_envs: 8
