@@ -17,8 +17,9 @@ class GTrXLMemory(NamedTuple):
     """
     Recurrent state of a :class:`GTrXL`, carried between calls.
 
-    :param states: Hidden states that entered each layer, oldest first,
-        shape ``[n_layers, mem_len, batch_size, d_model]``, always detached.
+    :param states: Hidden states that entered each layer, oldest first, always detached, shape
+        ``[n_layers, mem_len, batch_size, d_model]``; with an input convolution, the embedded inputs
+        it reads come first, so ``[n_layers + 1, ...]``.
     :param valid: ``valid[j, b]`` is True iff memory slot ``j`` of column ``b`` belongs to the episode
         that column ``b`` was in at its last step, shape ``[mem_len, batch_size]``. Attention is masked
         with it (zeroing ``states`` would not suffice: zeroed keys still draw attention through the
@@ -158,6 +159,11 @@ class GTrXL(nn.Module):
         acting cheap (the attention, not the MLP, is what gives the model its memory).
     :param sliding_window: Let each query attend to the ``mem_len`` steps before it and itself only,
         in a segment as when acting, so training, the runner pass and acting compute one function.
+    :param input_conv: Steps of embedded input each position reads before the first layer: a causal,
+        depthwise convolution that stops at episode starts (1: none). It hands the first layer
+        differences and averages of consecutive observations (a velocity from positions, a filtered
+        noisy reading), which attention otherwise has to learn to form. Needs
+        ``mem_len >= input_conv - 1``.
     """
 
     def __init__(
@@ -171,6 +177,7 @@ class GTrXL(nn.Module):
         gate_bias: float = 2.0,
         mlp_dim: int | None = None,
         sliding_window: bool = False,
+        input_conv: int = 1,
     ) -> None:
         super().__init__()
         mlp_dim = d_model if mlp_dim is None else mlp_dim
@@ -182,9 +189,15 @@ class GTrXL(nn.Module):
             ("head_dim", head_dim, 1),
             ("mem_len", mem_len, 0),
             ("mlp_dim", mlp_dim, 1),
+            ("input_conv", input_conv, 1),
         ):
             if value < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {value}")
+        if input_conv - 1 > mem_len:
+            raise ValueError(
+                f"input_conv must be <= mem_len + 1 (the convolution reads its past from the memory), "
+                f"got input_conv={input_conv} with mem_len={mem_len}"
+            )
         self.input_dim = input_dim
         self.d_model = d_model
         self.n_layers = n_layers
@@ -192,6 +205,13 @@ class GTrXL(nn.Module):
         self.mem_len = mem_len
         self.sliding_window = sliding_window
         self.input_proj = nn.Linear(input_dim, d_model)
+        # Weight of the embedding j + 1 steps back, per channel; the current step's is 1. Random, as
+        # nn.Conv1d's: at zero no channel would mix steps, and Adam would take thousands of steps to
+        # form a difference, where random weights give the next layer a basis of them at once.
+        self.conv_weight = None
+        if input_conv > 1:
+            bound = input_conv**-0.5
+            self.conv_weight = nn.Parameter(th.empty(input_conv - 1, d_model).uniform_(-bound, bound))
         self.layers = nn.ModuleList(
             GTrXLBlock(d_model, n_heads, head_dim, mlp_dim, gate_bias) for _ in range(n_layers)
         )
@@ -205,10 +225,27 @@ class GTrXL(nn.Module):
         device = weight.device if device is None else device
         return GTrXLMemory(
             states=th.zeros(
-                self.n_layers, self.mem_len, batch_size, self.d_model, dtype=weight.dtype, device=device
+                self._n_slots, self.mem_len, batch_size, self.d_model, dtype=weight.dtype, device=device
             ),
             valid=th.zeros(self.mem_len, batch_size, dtype=th.bool, device=device),
         )
+
+    @property
+    def _n_slots(self) -> int:
+        return self.n_layers + (self.conv_weight is not None)
+
+    def _convolve(self, embedded: th.Tensor, past: th.Tensor, ids: th.Tensor) -> th.Tensor:
+        """``embedded [T, B, D]`` plus each step's weighted predecessors in ``cat(past, embedded)``
+        that share its episode id (``ids``, ``[M + T, B]``)."""
+        seg_len, mem_slots = embedded.shape[0], past.shape[0]
+        history = th.cat((past, embedded), dim=0)
+        query_ids = ids[mem_slots:]
+        out = embedded
+        for lag, weight in enumerate(self.conv_weight, start=1):
+            shifted = slice(mem_slots - lag, mem_slots - lag + seg_len)
+            same = (ids[shifted] == query_ids).unsqueeze(-1)
+            out = out + weight * (history[shifted] * same)
+        return out
 
     def forward(
         self, x: th.Tensor, memory: GTrXLMemory, episode_starts: th.Tensor
@@ -238,7 +275,12 @@ class GTrXL(nn.Module):
 
         hidden = self.input_proj(x)
         layer_inputs = []
-        for layer, layer_memory in zip(self.layers, memory.states, strict=True):
+        layer_memories = memory.states
+        if self.conv_weight is not None:
+            layer_inputs.append(hidden)
+            hidden = self._convolve(hidden, memory.states[0], key_ids)
+            layer_memories = memory.states[1:]
+        for layer, layer_memory in zip(self.layers, layer_memories, strict=True):
             layer_inputs.append(hidden)
             hidden = layer(hidden, layer_memory, pos_emb, mask[:, None])
 

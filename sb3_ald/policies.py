@@ -533,6 +533,8 @@ class GTrXLPolicy(RecurrentSequencePolicy):
     :param mlp_dim: hidden width of each layer's MLP (default ``d_model``).
     :param sliding_window: attend to ``mem_len`` steps back in training as in acting (see
         :class:`~sb3_ald.gtrxl.GTrXL`); off by default, as the paper's Transformer-XL trains.
+    :param input_conv: steps of embedded input each position reads before the first layer (a causal
+        convolution, see :class:`~sb3_ald.gtrxl.GTrXL`); 1, none, as in the paper.
     """
 
     is_learner = True
@@ -550,6 +552,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
         gate_bias: float = 2.0,
         mlp_dim: int | None = None,
         sliding_window: bool = False,
+        input_conv: int = 1,
         **kwargs: Any,
     ) -> None:
         self.gtrxl_kwargs = dict(
@@ -561,6 +564,7 @@ class GTrXLPolicy(RecurrentSequencePolicy):
             gate_bias=gate_bias,
             mlp_dim=mlp_dim,
             sliding_window=sliding_window,
+            input_conv=input_conv,
         )
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 

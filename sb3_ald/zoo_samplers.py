@@ -88,6 +88,8 @@ def convert_ald_params(params: dict[str, Any]) -> dict[str, Any]:
         "head_dim": d_model // 4,
         "mem_len": 32,
     }
+    if "input_conv" in kwargs:  # studies from before it was suggested have none
+        kwargs["learner_policy_kwargs"]["input_conv"] = kwargs.pop("input_conv")
     return kwargs
 
 
@@ -100,6 +102,7 @@ def sample_ald_params(
         distill_value_coef=trial.suggest_categorical("distill_value_coef", [0.0, 0.1, 1.0]),
         d_model=trial.suggest_categorical("d_model", [32, 64, 128]),
         n_layers=trial.suggest_categorical("n_layers", [1, 2, 4]),
+        input_conv=trial.suggest_categorical("input_conv", [1, 4]),
     )
     return convert_ald_params(raw)
 
@@ -119,5 +122,6 @@ def sample_ald_ppo_params(
         actor_update_interval=trial.suggest_categorical("actor_update_interval", [1, 5, 10]),
         d_model=trial.suggest_categorical("d_model", [32, 64, 128]),
         n_layers=trial.suggest_categorical("n_layers", [1, 2]),
+        input_conv=trial.suggest_categorical("input_conv", [1, 4]),
     )
     return convert_ald_params(raw)

@@ -9,7 +9,11 @@ N_LAYERS = 2
 
 
 def make_model(
-    mem_len: int = 16, gate_bias: float = 2.0, seed: int = 0, sliding_window: bool = False
+    mem_len: int = 16,
+    gate_bias: float = 2.0,
+    seed: int = 0,
+    sliding_window: bool = False,
+    input_conv: int = 1,
 ) -> GTrXL:
     th.manual_seed(seed)
     model = GTrXL(
@@ -21,8 +25,13 @@ def make_model(
         mem_len=mem_len,
         gate_bias=gate_bias,
         sliding_window=sliding_window,
+        input_conv=input_conv,
     )
     return model.double()
+
+
+#: Each invariant holds with and without the input convolution (which reads 2 steps back here).
+CONVS = pytest.mark.parametrize("input_conv", [1, 3])
 
 
 def random_memory(model: GTrXL, batch_size: int) -> GTrXLMemory:
@@ -84,9 +93,10 @@ def test_matches_reference_relative_attention():
     th.testing.assert_close(out[:, 0], expected, rtol=0, atol=1e-10)
 
 
+@CONVS
 @th.no_grad()
-def test_causality():
-    model = make_model()
+def test_causality(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x, memory, starts = inputs(12, 3), random_memory(model, 3), no_starts(12, 3)
     starts[8, 1] = 1.0
     out, _ = model(x, memory, starts)
@@ -97,9 +107,10 @@ def test_causality():
     assert not th.allclose(out[6:8], out2[6:8])
 
 
+@CONVS
 @th.no_grad()
-def test_episode_isolation_within_segment():
-    model = make_model()
+def test_episode_isolation_within_segment(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x, memory, starts = inputs(12, 3), random_memory(model, 3), no_starts(12, 3)
     starts[5] = 1.0
     out, _ = model(x, memory, starts)
@@ -110,9 +121,10 @@ def test_episode_isolation_within_segment():
     assert not th.allclose(out[:5], out2[:5])
 
 
+@CONVS
 @th.no_grad()
-def test_episode_start_at_first_step_ignores_memory():
-    model = make_model()
+def test_episode_start_at_first_step_ignores_memory(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x, starts = inputs(4, 2), no_starts(4, 2)
     starts[0] = 1.0
     out_fresh, _ = model(x, model.initial_memory(2), starts)
@@ -120,9 +132,10 @@ def test_episode_start_at_first_step_ignores_memory():
     th.testing.assert_close(out_fresh, out_mem, rtol=0, atol=1e-12)
 
 
+@CONVS
 @th.no_grad()
-def test_episode_isolation_across_segments():
-    model = make_model()
+def test_episode_isolation_across_segments(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x1, starts1 = inputs(8, 2), no_starts(8, 2)
     starts1[3] = 1.0
     x2, starts2 = inputs(6, 2), no_starts(6, 2)
@@ -138,10 +151,11 @@ def test_episode_isolation_across_segments():
     th.testing.assert_close(out, out_changed, rtol=0, atol=1e-12)
 
 
+@CONVS
 @pytest.mark.parametrize("warm", [False, True])
 @th.no_grad()
-def test_chunking(warm: bool):
-    model = make_model(mem_len=50)
+def test_chunking(warm: bool, input_conv: int):
+    model = make_model(mem_len=50, input_conv=input_conv)
     batch_size = 3
     memory = model.initial_memory(batch_size)
     if warm:
@@ -185,9 +199,10 @@ def test_chunking_float32():
     th.testing.assert_close(th.cat((out_a, out_b)), out_full, rtol=0, atol=1e-5)
 
 
+@CONVS
 @th.no_grad()
-def test_batch_independence():
-    model = make_model()
+def test_batch_independence(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x, memory, starts = inputs(10, 3), random_memory(model, 3), no_starts(10, 3)
     starts[4, 0] = 1.0
     out, new_memory = model(x, memory, starts)
@@ -218,8 +233,9 @@ def test_select_matches_batch_columns():
     assert memory.to("cpu").valid.dtype == th.bool
 
 
-def test_gradients_reach_every_parameter():
-    model = make_model()
+@CONVS
+def test_gradients_reach_every_parameter(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x, memory, starts = inputs(6, 2), random_memory(model, 2), no_starts(6, 2)
     starts[3, 0] = 1.0
     out, _ = model(x, memory, starts)
@@ -228,8 +244,9 @@ def test_gradients_reach_every_parameter():
         assert param.grad is not None and param.grad.abs().sum() > 0, name
 
 
-def test_no_nan_when_every_step_starts_an_episode():
-    model = make_model()
+@CONVS
+def test_no_nan_when_every_step_starts_an_episode(input_conv: int):
+    model = make_model(input_conv=input_conv)
     x = inputs(5, 2).requires_grad_()
     starts = th.ones(5, 2, dtype=th.bool)
     memory = model.initial_memory(2)
@@ -306,6 +323,8 @@ def test_zero_memory_length():
         ("head_dim", dict(head_dim=0)),
         ("mem_len", dict(mem_len=-1)),
         ("mlp_dim", dict(mlp_dim=0)),
+        ("input_conv", dict(input_conv=0)),
+        ("input_conv", dict(input_conv=4, mem_len=2)),
     ],
 )
 def test_invalid_arguments(name: str, kwargs: dict):
@@ -342,3 +361,52 @@ def test_sliding_window_makes_segments_the_function_that_acts(mem_len):
     stepped, chunked = stepped_and_chunked(make_model(mem_len=mem_len), x, starts, 11)
     th.testing.assert_close(chunked[:1], stepped[:1])
     assert (chunked - stepped).abs().max() > 1e-3
+
+
+@th.no_grad()
+def test_sliding_window_with_input_conv_is_the_function_that_acts():
+    x, starts = inputs(11, 3), no_starts(11, 3)
+    starts[6, 1] = starts[7, 2] = 1.0
+    model = make_model(mem_len=3, sliding_window=True, input_conv=3)
+    for chunk in (1, 4, 11):
+        stepped, chunked = stepped_and_chunked(model, x, starts, chunk)
+        th.testing.assert_close(chunked, stepped)
+
+
+@th.no_grad()
+def test_input_conv_against_hand_computed_sums():
+    """The first layer's input at step t is e_t + w_1 * e_(t-1) + w_2 * e_(t-2) over the steps of t's
+    episode, e being the input projection, and the steps before the segment come from the memory."""
+    model = make_model(mem_len=4, input_conv=3)
+    seen = []
+    model.layers[0].register_forward_hook(lambda _, args, out: seen.append(args[0]))
+    x1, x2 = inputs(3, 2), inputs(4, 2)
+    starts1, starts2 = no_starts(3, 2), no_starts(4, 2)
+    starts1[0] = 1.0
+    starts2[2, 1] = 1.0  # column 1: a new episode at the segment's third step
+    _, memory = model(x1, model.initial_memory(2), starts1)
+    model(x2, memory, starts2)
+
+    e = model.input_proj(th.cat((x1, x2)))  # [7, 2, D]: steps 0-2 in the first segment, 3-6 in the second
+    w1, w2 = model.conv_weight
+    expected = th.stack(
+        [
+            th.stack([e[3, 0] + w1 * e[2, 0] + w2 * e[1, 0], e[3, 1] + w1 * e[2, 1] + w2 * e[1, 1]], dim=0),
+            th.stack([e[4, 0] + w1 * e[3, 0] + w2 * e[2, 0], e[4, 1] + w1 * e[3, 1] + w2 * e[2, 1]], dim=0),
+            th.stack([e[5, 0] + w1 * e[4, 0] + w2 * e[3, 0], e[5, 1]], dim=0),
+            th.stack([e[6, 0] + w1 * e[5, 0] + w2 * e[4, 0], e[6, 1] + w1 * e[5, 1]], dim=0),
+        ]
+    )
+    th.testing.assert_close(seen[1], expected, rtol=0, atol=1e-12)
+    first = th.stack([e[0], e[1] + w1 * e[0], e[2] + w1 * e[1] + w2 * e[0]])  # nothing before the start
+    th.testing.assert_close(seen[0], first, rtol=0, atol=1e-12)
+
+
+@th.no_grad()
+def test_input_conv_keeps_the_embedded_inputs_first_in_memory():
+    model = make_model(input_conv=3)
+    x = inputs(6, 2)
+    _, memory = model(x, model.initial_memory(2), no_starts(6, 2))
+    assert memory.states.shape == (N_LAYERS + 1, 16, 2, D_MODEL)
+    th.testing.assert_close(memory.states[0, -6:], model.input_proj(x), rtol=0, atol=0)
+    assert "conv_weight" in model.state_dict()

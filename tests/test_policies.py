@@ -29,6 +29,7 @@ POLICIES = {
     "asymmetric-net_arch": (AsymmetricPolicy, {"critic_kwargs": SMALL_GTRXL, **HEAD_LAYERS}),
     # a memory shorter than the test's sequences: acting equals the sequence pass through the window only
     "gtrxl-sliding_window": (GTrXLPolicy, {**SMALL_GTRXL, "mem_len": 4, "sliding_window": True}),
+    "gtrxl-input_conv": (GTrXLPolicy, {**SMALL_GTRXL, "mem_len": 4, "sliding_window": True, "input_conv": 3}),
 }
 
 

@@ -237,7 +237,7 @@ def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actio
         optuna.trial.FixedTrial(common | bounds | {"head_layer": 64}), n_actions, 8, {}
     )
     assert layered["policy_kwargs"] == {"lstm_hidden_size": 64, "net_arch": [64]}
-    ald_only = {"target_dprl": 2.0, "distill_value_coef": 0.0, "d_model": 64, "n_layers": 2}
+    ald_only = {"target_dprl": 2.0, "distill_value_coef": 0.0, "d_model": 64, "n_layers": 2, "input_conv": 4}
     ald = sample_ald_params(optuna.trial.FixedTrial(common | bounds | ald_only), n_actions, 8, {})
     assert ald["learner_policy_kwargs"] == {
         "d_model": 64,
@@ -245,6 +245,7 @@ def test_the_samplers_bound_a_gaussian_policys_mean_and_covariance_apart(n_actio
         "n_heads": 4,
         "head_dim": 16,
         "mem_len": 32,
+        "input_conv": 4,
     }
     assert {k: ald[k] for k in bounds} == bounds and ("eps_alpha" in ald) == (n_actions == 0)
 
@@ -282,7 +283,13 @@ def test_the_ppo_samplers_suggest_ppos_own_settings_and_none_of_v_mpos():
     appo = sample_appo_params(optuna.trial.FixedTrial(ppo), 0, 8, {})
     assert appo["learner_objective"] == "ppo" and appo["n_minibatches"] == 2 and appo["clip_range"] == 0.2
     assert not {"eps_alpha", "eps_eta", "dual_learning_rate"} & appo.keys()
-    ald_only = {"target_dprl": 10.0, "actor_update_interval": 5, "d_model": 64, "n_layers": 1}
+    ald_only = {
+        "target_dprl": 10.0,
+        "actor_update_interval": 5,
+        "d_model": 64,
+        "n_layers": 1,
+        "input_conv": 1,
+    }
     ald = sample_ald_ppo_params(optuna.trial.FixedTrial(ppo | ald_only), 0, 8, {})
     assert ald["learner_objective"] == "ppo" and ald["learner_policy_kwargs"]["d_model"] == 64
     assert ald["actor_update_interval"] == 5
