@@ -98,7 +98,8 @@ def test_the_cartpole_novel_entry_normalises_observations_at_rl_zoo3s_budget(nam
 def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(name, env_id):
     """The settings the side-by-side benchmark measured there (RepeatPrevious fell back to ``default:``);
     ALD's on the two cart-pole tasks: 5 gradient steps per batch and a one-layer learner, on RepeatPrevious
-    6 steps, a memory of 8 and a distill process (issue 34)."""
+    6 steps, a memory of 8 and a distill process (issue 34); on the noisy-position task an input
+    convolution of 16 steps and the actor distilled twice as fast and often, in a process (issue 33)."""
     pytest.importorskip("popgym")
 
     config = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())
@@ -109,6 +110,9 @@ def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(
     if name.startswith("ald") and "RepeatPrevious" in env_id:
         expected.update(n_epochs=6, distill_in="process")
         expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "mem_len": 8}
+    if name.startswith("ald") and "NoisyPosition" in env_id:
+        expected.update(distill_learning_rate=2e-3, target_dprl=20.0, distill_in="process")
+        expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "input_conv": 16}
     assert config[env_id] == expected
     algo_class = ALD if name.startswith("ald") else VMPO
     preset = "cpu" if name.endswith("_cpu") else "paper"

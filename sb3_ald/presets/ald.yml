@@ -89,6 +89,9 @@ MetaFetch-4-v0:
 # 5 gradient steps per batch (n_epochs), not 10: 435 / 325 / 446 / 341 / 319 in 5 seeds (worst 319, mean 373),
 # where 10 scored 48 / 174 / 130 in seeds 0-2 side by side in 1.6x the time (2026-12-22;
 # experiments/results/wallclock/epochs/probes.jsonl).
+# The learner reads 3 steps back through its input convolution (input_conv 4; issue 33, 2026-12-24):
+# 500 / 500 / 484 / 493 / 435 in the same 5 seeds (mean 483, worst 435), learner 500 / 499 / 467 / 500 / 264,
+# in 56-62 s a run (experiments/results/probes/input_conv.jsonl): velocities are differences of positions.
 CartPoleNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -105,7 +108,7 @@ CartPoleNoVel-v1:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
+  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32, input_conv: 4}
   n_distill_workers: 1
   distill_batch_size: 32
   target_dprl: 10.0
@@ -206,6 +209,11 @@ popgym-RepeatPreviousEasy-v0:
 # where the default's scored 0.25 (worst 0.21) in 119 s, 2.38x (2026-12-24,
 # experiments/results/wallclock/noisy-position-one-layer/). RepeatPrevious takes 6 steps and a shorter memory
 # instead: with 5 steps at this rate it scored -0.47 (seed 1, against 1.00) (experiments/results/wallclock/epochs/).
+# The noisy-position task's learner averages 15 steps back through its input convolution (input_conv 16), and
+# the actor is distilled at 2e-3 with 20 actor steps per learner step (issue 33, 2026-12-24): seeds 0-4 0.44 /
+# 0.45 / 0.39 / 0.38 / 0.43 (mean 0.42), where the convolution alone scored 0.34 (its learner 0.37) and neither
+# 0.25 (experiments/results/probes/input_conv.jsonl); distillation in a process of its own beside each update,
+# as RepeatPrevious's, for the wall-clock.
 popgym-NoisyPositionOnlyCartPoleEasy-v0:
   policy: LstmPolicy
   n_envs: 8
@@ -214,15 +222,17 @@ popgym-NoisyPositionOnlyCartPoleEasy-v0:
   batch_size: 8
   n_epochs: 5
   learning_rate: !!float 1e-3
+  distill_learning_rate: !!float 2e-3
   dual_learning_rate: !!float 1e-2
   vtrace_lambda: 0.8
   gamma: 0.99
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 1, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs: {d_model: 64, n_layers: 1, n_heads: 4, head_dim: 16, mem_len: 32, input_conv: 16}
   n_distill_workers: 1
-  target_dprl: 10.0
+  distill_in: process
+  target_dprl: 20.0
 
 popgym-VelocityOnlyCartPoleEasy-v0: &velocity_only_cartpole
   policy: LstmPolicy

@@ -6,6 +6,7 @@
 # python -m sb3_ald.train -conf this file read them.
 
 
+# CartPoleNoVel-v1: the V-MPO entry's learner, its input convolution included (input_conv 4, 2026-12-24).
 CartPoleNoVel-v1:
   policy: LstmPolicy
   normalize: '{''norm_obs'': True, ''norm_reward'': False}'
@@ -21,7 +22,7 @@ CartPoleNoVel-v1:
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
+  learner_policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32, input_conv: 4}
   n_distill_workers: 1
   target_dprl: 10.0
   learner_objective: ppo
