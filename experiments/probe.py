@@ -71,11 +71,13 @@ def _run_summary(history: list[dict[str, float]]) -> dict[str, float]:
 
 def build(algo: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[ALD | VMPO, dict[str, Any]]:
     """The CPU entry of ``algo`` on ``env_id`` with ``overrides`` on top (``"lin_"`` schedules read as rl-zoo3
-    reads them), on the bench's envs and normalisation, the learner inline; and its constructor arguments."""
+    reads them; ``n_envs`` sets the number of envs), on the bench's envs and normalisation, the learner
+    inline; and its constructor arguments."""
     register_envs(env_id)
     method, family = FAMILIES[algo]
     config = external.settings(method, env_id)
-    env = external.make_envs(env_id, config["wrapper"], config["n_envs"], seed)
+    n_envs = overrides.get("n_envs", config["n_envs"])
+    env = external.make_envs(env_id, config["wrapper"], n_envs, seed)
     if config["normalize"] is not None:
         env = VecNormalize(env, **config["normalize"])
     kwargs = constructor_kwargs({**load_preset(family, "cpu", env_id), **overrides})

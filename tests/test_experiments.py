@@ -175,6 +175,16 @@ def test_the_ranking_probe_trains_both_algorithms_on_its_bandit():
         assert record["algo"] == algo and -4.0 < record["score"] <= 0.0
 
 
+def test_a_probe_builds_its_entry_with_the_overrides_the_number_of_envs_included():
+    from helpers import load_experiment
+
+    probe = load_experiment("probe")
+    model, kwargs = probe.build("ald", "CartPoleNoVel-v1", 0, {"n_envs": 2, "batch_size": 2, "gamma": 0.9})
+    assert model.n_envs == 2 and model.batch_size == 2 and model.gamma == 0.9
+    assert "n_envs" not in kwargs
+    model.close()
+
+
 @pytest.mark.parametrize("sliding_window", [False, True])
 def test_act_vs_sequence_measures_the_context_a_rollout_adds_past_the_memory(sliding_window):
     from helpers import load_experiment
