@@ -90,7 +90,10 @@ popgym-RepeatPreviousEasy-v0:
 
 # popgym's cart-pole memory tasks (sb3-ald[benchmarks]): the pole's position only, with noise, and its
 # velocities only (popgym spells that id VelocityOnlyCartpole; sb3-ald registers the CartPole spelling
-# as the same env). The default entry's settings, not tuned (experiments/results/external/external.md).
+# as the same env). The default entry's settings, not tuned (experiments/results/external/external.md); on
+# the noisy-position task the V-MPO entry's learner and distillation (one layer, input_conv 16; the actor
+# distilled at 2e-3 with 20 actor steps per learner step, in a process; issue 33, 2026-12-24): 0.23 over 5
+# seeds, where the default's settings scored 0.25 and V-MPO with these 0.42.
 popgym-NoisyPositionOnlyCartPoleEasy-v0:
   policy: LstmPolicy
   n_envs: 8
@@ -99,14 +102,16 @@ popgym-NoisyPositionOnlyCartPoleEasy-v0:
   batch_size: 8
   n_epochs: 10
   learning_rate: 0.001
+  distill_learning_rate: 0.002
   vtrace_lambda: 0.8
   gamma: 0.99
   target_update_interval: 10
   policy_kwargs: {lstm_hidden_size: 64}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs: {d_model: 64, n_layers: 1, n_heads: 4, head_dim: 16, mem_len: 32, input_conv: 16}
   n_distill_workers: 1
-  target_dprl: 10.0
+  distill_in: process
+  target_dprl: 20.0
   learner_objective: ppo
   n_minibatches: 2
   clip_range: 0.2

@@ -5,7 +5,9 @@
 # single-seed probes (2026-12-21), not yet a study. from_preset(..., learner_objective="ppo") and
 # python -m sb3_ald.train -conf this file read them.
 
-
+# CartPoleNoVel-v1: ALD's learner, its input convolution included (input_conv 4; issue 33, 2026-12-24). Probed
+# first on seeds 0-2: 406 / 493 / 180 against 176 / 175 / 121 without (experiments/results/probes/input_conv.jsonl);
+# 5 seeds 362 (worst 180) against 174 (experiments/results/external/).
 CartPoleNoVel-v1:
   policy: GTrXLPolicy
   normalize: '{''norm_obs'': True, ''norm_reward'': False}'
@@ -18,7 +20,7 @@ CartPoleNoVel-v1:
   vtrace_lambda: 0.8
   gamma: 0.98
   target_update_interval: 10
-  policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32}
+  policy_kwargs: {d_model: 128, n_layers: 1, n_heads: 4, head_dim: 32, mem_len: 32, input_conv: 4}
   learner_objective: ppo
   n_minibatches: 2
   clip_range: 0.2
