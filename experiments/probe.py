@@ -28,7 +28,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ald import ALD, VMPO
 from sb3_ald.bench import external
-from sb3_ald.preset import constructor_kwargs, load_preset
+from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs
 from sb3_ald.registry import register_envs
 
 #: the objective's statistics a line keeps (those it logged): PPO's, then V-MPO's (kl: categorical; kl_mean,
@@ -71,16 +71,18 @@ def _run_summary(history: list[dict[str, float]]) -> dict[str, float]:
 
 def build(algo: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[ALD | VMPO, dict[str, Any]]:
     """The CPU entry of ``algo`` on ``env_id`` with ``overrides`` on top (``"lin_"`` schedules read as rl-zoo3
-    reads them; ``n_envs`` sets the number of envs), on the bench's envs and normalisation, the learner
-    inline; and its constructor arguments."""
+    reads them; ``n_envs`` sets the number of envs, ``normalize`` the VecNormalize as an entry's does), on the
+    bench's envs and normalisation, the learner inline; and its constructor arguments."""
     register_envs(env_id)
     method, family = FAMILIES[algo]
     config = external.settings(method, env_id)
+    entry = {**load_preset(family, "cpu", env_id), **overrides}
     n_envs = overrides.get("n_envs", config["n_envs"])
     env = external.make_envs(env_id, config["wrapper"], n_envs, seed)
-    if config["normalize"] is not None:
-        env = VecNormalize(env, **config["normalize"])
-    kwargs = constructor_kwargs({**load_preset(family, "cpu", env_id), **overrides})
+    normalize = normalize_kwargs(entry) if "normalize" in overrides else config["normalize"]
+    if normalize is not None:
+        env = VecNormalize(env, **normalize)
+    kwargs = constructor_kwargs(entry)
     kwargs.pop("n_envs", None)
     cls = ALD if algo == "ald" else VMPO
     return cls(env=env, seed=seed, async_learner=False, **kwargs), kwargs

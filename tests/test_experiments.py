@@ -175,13 +175,19 @@ def test_the_ranking_probe_trains_both_algorithms_on_its_bandit():
         assert record["algo"] == algo and -4.0 < record["score"] <= 0.0
 
 
-def test_a_probe_builds_its_entry_with_the_overrides_the_number_of_envs_included():
+def test_a_probe_builds_its_entry_with_the_overrides_the_envs_and_their_normalisation_included():
     from helpers import load_experiment
 
     probe = load_experiment("probe")
     model, kwargs = probe.build("ald", "CartPoleNoVel-v1", 0, {"n_envs": 2, "batch_size": 2, "gamma": 0.9})
     assert model.n_envs == 2 and model.batch_size == 2 and model.gamma == 0.9
     assert "n_envs" not in kwargs
+    model.close()
+    overrides = {"n_envs": 1, "batch_size": 1, "normalize": True}
+    model, kwargs = probe.build("ald", "PendulumNoVel-v1", 0, overrides)
+    env = model.get_env()
+    assert env.norm_obs and env.norm_reward and env.gamma == model.gamma == 0.9
+    assert "normalize" not in kwargs
     model.close()
 
 

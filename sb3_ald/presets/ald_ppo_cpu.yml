@@ -139,6 +139,30 @@ popgym-VelocityOnlyCartPoleEasy-v0: &velocity_only_cartpole
   max_grad_norm: 0.5
 popgym-VelocityOnlyCartpoleEasy-v0: *velocity_only_cartpole
 
+# MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the V-MPO entry's settings on MiniGrid's image alone
+# (ImgObsWrapper; its observation is a dict with a text mission), with PPO's own. Not tuned.
+MiniGrid-MemoryS7-v0:
+  policy: LstmPolicy
+  env_wrapper: minigrid.wrappers.ImgObsWrapper
+  n_envs: 8
+  n_timesteps: 500000.0
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.001
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {lstm_hidden_size: 64}
+  learner_policy: GTrXLPolicy
+  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  n_distill_workers: 1
+  target_dprl: 10.0
+  learner_objective: ppo
+  n_minibatches: 2
+  clip_range: 0.2
+  max_grad_norm: 0.5
+
 default:
   policy: LstmPolicy
   n_envs: 8

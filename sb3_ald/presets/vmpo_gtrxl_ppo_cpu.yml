@@ -63,7 +63,8 @@ popgym-RepeatPreviousEasy-v0:
 
 # popgym's cart-pole memory tasks (sb3-ald[benchmarks]): the pole's position only, with noise, and its
 # velocities only (popgym spells that id VelocityOnlyCartpole; sb3-ald registers the CartPole spelling
-# as the same env). The default entry's settings, not tuned (experiments/results/external/external.md).
+# as the same env). The default entry's settings, not tuned (experiments/results/external/external.md); on
+# the noisy-position task ALD's learner there (one layer, input_conv 16; issue 33, 2026-12-24).
 popgym-NoisyPositionOnlyCartPoleEasy-v0:
   policy: GTrXLPolicy
   n_envs: 8
@@ -75,7 +76,7 @@ popgym-NoisyPositionOnlyCartPoleEasy-v0:
   vtrace_lambda: 0.8
   gamma: 0.99
   target_update_interval: 10
-  policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  policy_kwargs: {d_model: 64, n_layers: 1, n_heads: 4, head_dim: 16, mem_len: 32, input_conv: 16}
   learner_objective: ppo
   n_minibatches: 2
   clip_range: 0.2
@@ -98,6 +99,26 @@ popgym-VelocityOnlyCartPoleEasy-v0: &velocity_only_cartpole
   clip_range: 0.2
   max_grad_norm: 0.5
 popgym-VelocityOnlyCartpoleEasy-v0: *velocity_only_cartpole
+
+# MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): ALD's learner there on MiniGrid's image alone (ImgObsWrapper;
+# its observation is a dict with a text mission). Not tuned.
+MiniGrid-MemoryS7-v0:
+  policy: GTrXLPolicy
+  env_wrapper: minigrid.wrappers.ImgObsWrapper
+  n_envs: 8
+  n_timesteps: 500000.0
+  n_steps: 20
+  batch_size: 8
+  n_epochs: 10
+  learning_rate: 0.001
+  vtrace_lambda: 0.8
+  gamma: 0.99
+  target_update_interval: 10
+  policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_objective: ppo
+  n_minibatches: 2
+  clip_range: 0.2
+  max_grad_norm: 0.5
 
 default:
   policy: GTrXLPolicy
