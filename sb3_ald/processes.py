@@ -21,8 +21,8 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 UNGUARDED_EXIT = 87
 UNGUARDED_MESSAGE = (
     "the env, actor or distill subprocesses could not start: each re-runs this script, which builds the "
-    "model at its top level. Put that code under `if __name__ == \"__main__\":`, or keep the work in this "
-    "process (actors=\"vecenv\", vec_env_cls=DummyVecEnv, distill_in=\"threads\")."
+    'model at its top level. Put that code under `if __name__ == "__main__":`, or keep the work in this '
+    'process (actors="vecenv", vec_env_cls=DummyVecEnv, distill_in="threads").'
 )
 _STARTED = (EOFError, BrokenPipeError, ConnectionResetError)  # what a worker dying at start raises
 _JOIN_S = 10.0  # the workers that die at start are gone by then; the others are killed

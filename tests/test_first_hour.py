@@ -38,8 +38,7 @@ def test_set_parameters_without_exact_match_changes_only_what_it_is_given(name):
     model = small(name)
     before = model.get_parameters()
     given = {  # optimizers as they are (their layout is their own)
-        part: params if "optim" in part else random_but_the_last(params)
-        for part, params in before.items()
+        part: params if "optim" in part else random_but_the_last(params) for part, params in before.items()
     }
     model.set_parameters(given, exact_match=False)
     after = model.get_parameters()
