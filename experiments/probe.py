@@ -76,10 +76,9 @@ def build(algo: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple
     register_envs(env_id)
     method, family = FAMILIES[algo]
     config = external.settings(method, env_id)
-    entry = {**load_preset(family, "cpu", env_id), **overrides}
-    n_envs = overrides.get("n_envs", config["n_envs"])
-    env = external.make_envs(env_id, config["wrapper"], n_envs, seed)
-    normalize = normalize_kwargs(entry) if "normalize" in overrides else config["normalize"]
+    entry = {**load_preset(family, "cpu", env_id), **overrides}  # read as the bench reads an entry
+    env = external.make_envs(env_id, config["wrapper"], entry.get("n_envs", config["n_envs"]), seed)
+    normalize = normalize_kwargs(entry)
     if normalize is not None:
         env = VecNormalize(env, **normalize)
     kwargs = constructor_kwargs(entry)
