@@ -171,12 +171,12 @@ def vtrace(
     next_values = th.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
     # Value of the state following each step, as used by the one-step target.
     next_values = th.where(terminations, th.zeros_like(next_values), next_values)
-    if truncations.any():
-        if truncation_values is None:
-            raise ValueError("truncation_values is required when any truncation is True")
+    if truncation_values is not None:  # no branch on the data: the loss compiles as one graph
         if truncation_values.shape != values.shape:
             raise ValueError(f"truncation_values shape {tuple(truncation_values.shape)} != values shape")
         next_values = th.where(truncations, truncation_values, next_values)
+    elif truncations.any():
+        raise ValueError("truncation_values is required when any truncation is True")
     not_done = ~(terminations | truncations)
 
     log_rhos = target_log_probs - behaviour_log_probs
@@ -282,7 +282,7 @@ def vmpo_loss(
     actions = actions.reshape(-1, *dist.action_shape)
     advantages = advantages.reshape(-1).detach()
     valid = th.ones_like(advantages, dtype=th.bool) if mask is None else mask.reshape(-1).bool()
-    n_valid = int(valid.sum())
+    n_valid = advantages.numel() if mask is None else int(valid.sum())  # no sync without a mask
     if n_valid == 0:
         raise ValueError("mask selects no samples")
 

@@ -65,3 +65,17 @@ def test_the_policies_adam_is_fused_and_steps_as_the_per_parameter_one():
         fused.step()
         loop.step()
     assert max((p - q).abs().max().item() for p, q in zip(params, twins, strict=True)) < 1e-7
+
+
+@pytest.mark.parametrize("name", ["ald", "ald-ppo"])
+def test_the_transformer_learners_loss_traces_as_one_graph(name, fixed):
+    """No branch on the data in the forward, V-trace or the objective, so ``torch.compile`` can fuse the
+    whole loss (experiments/learner_compile.py --what loss); a graph break would split it again."""
+    import torch._dynamo
+
+    model = load(name, fixed[name]["state"])
+    with torch._dynamo.config.patch(capture_scalar_outputs=True):  # the loss's .item() logging
+        explained = torch._dynamo.explain(model.objective.loss)(fixed[name]["batch"])
+    reasons = [reason.reason.splitlines()[0] for reason in explained.break_reasons]
+    assert explained.graph_break_count == 0, reasons
+    assert explained.graph_count == 1
