@@ -134,9 +134,9 @@ CartPoleNoVel-v1:
 # (experiments/results/probes/README.md, pendulum_vmpo.jsonl). Distillation in a process of its own beside
 # each update (issue 34, 2026-12-24): the same returns to the digit in 57 s a run, 1.72x VMPO-LSTM's wall-clock
 # in one queue, against 62 s and 1.99x (experiments/results/wallclock/pendulum-distill-process/).
-# V-MPO's KL multiplier starts at 0.1, not 1 (issue 33, 2026-12-25): held by 1 to a mean bound of 1e-3 the
-# learner stayed flat for its first 30k env steps; seeds 0-4 -265 / -269 / -593 / -237 / -434 (mean -360)
-# against -398 / -607 / -680 / -473 / -413 (-514) on the same machine (experiments/results/probes/README.md).
+# V-MPO's KL multiplier starts at 0.1, not 1 (issue 33, 2026-12-25; the paper sweeps 0.1 to 5): seeds 0-4
+# -265 / -269 / -593 / -237 / -434 (mean -360) against -398 / -607 / -680 / -473 / -413 (-514) on the same
+# machine (experiments/results/probes/README.md, other-machine/).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
