@@ -422,9 +422,12 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _count_update(self) -> None:
         self._n_updates += 1
 
-    def _refresh_target_every_interval(self) -> None:
+    def _after_learner_step(self) -> None:
+        """After each applied gradient step: the target's refresh, then the parts' hooks."""
         if self._n_updates % self.target_update_interval == 0:
             self._publish_target()
+        for part in self.parts:
+            part.after_step()
 
     def _after_learner_update(self) -> None:
         """Runs after each update, outside the learner's timed work (ALD: distillation pacing)."""

@@ -14,12 +14,16 @@ The algorithm drives it through :class:`Part`'s hooks. Who distills is the :data
   publish takes the learner's PopArt statistics, so it waits for the update, and the steps after it for the
   publish. After the update the caller publishes and distills the rest of the share, as ``"inline"`` does.
   The update reads nothing that distillation writes, so this computes what ``"inline"`` computes, bit for
-  bit; the two cores work at once instead of in turn. Where a share ends on a publish (the DpRL's steps per
-  update a multiple of ``actor_update_interval``, or dividing it) all of it runs beside the update.
+  bit; the two cores work at once instead of in turn. All of a share runs beside the update only where no
+  publish falls due inside it (``actor_update_interval`` a multiple of the distill steps per update); the
+  steps after a publish run after the update, in turn with the learner.
 - ``"process"``: as ``"beside"``, but the steps beside the update run in a child process
   (:class:`~sb3_ald.distill_process.DistillProcess`), so that they do not take turns with the update's
-  small ops on the interpreter lock. The caller draws their samples before the update, in the order the
-  thread would, and counts what they did after it, so this too computes what ``"inline"`` computes.
+  small ops on the interpreter lock, and all of the share runs there: a step due to publish waits in the
+  child for the learner's PopArt statistics, which the learner's thread sends as soon as the update has
+  moved them, and the child hands back the snapshot to publish. The caller draws the samples before the
+  update, in the order the thread would, and counts what the steps did and publishes their snapshots after
+  it, so this too computes what ``"inline"`` computes.
 - ``"inline"``: no distill thread; the learner's thread distills the share after each update.
 """
 
@@ -34,7 +38,7 @@ from typing import Any, Literal, Protocol, get_args
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from sb3_ald.buffers import ReplayBuffer, ReplaySample, TrajectoryBatch
+from sb3_ald.buffers import ReplayBuffer, TrajectoryBatch
 from sb3_ald.channel import ParameterChannel, snapshot
 from sb3_ald.distill import Distiller, DistillError, HogwildAdam
 from sb3_ald.distill_process import DistillProcess
@@ -85,6 +89,9 @@ class Part(Protocol):
 
     def before_update(self, batch: TrajectoryBatch) -> None:
         """The learner is about to update on ``batch`` (in the learner's thread, timed as its work)."""
+
+    def after_step(self) -> None:
+        """After each of the update's applied gradient steps (in the learner's thread, timed as its work)."""
 
     def after_update(self) -> None:
         """After each learner update, outside its timed work (pacing)."""
@@ -158,11 +165,12 @@ class Distillation:
         )
         self._beside: ThreadPoolExecutor | None = None  # "beside": the distill thread, while learn() runs
         self._share: Future[bool] | None = None  # its distilling of the batch being learned
-        self._beside_update = False  # the thread is distilling beside an update: publishes wait for it
+        self._publishes_elsewhere = False  # steps being counted publish at the update's end, or in the child
         self._stopping = threading.Event()
         self._process = DistillProcess(actor, policy_coef, value_coef) if mode == "process" else None
         self._submitted = ExitStack()  # "process": the distill lock's shared side while steps are out
         self._submitted_lock = threading.Lock()  # released by the learner, or by stop() after a failure
+        self._statistics_count = 0  # "process": the learner's PopArt count when the request was sent
 
     # the runner's sink
     def receive(self, batch: TrajectoryBatch) -> None:
@@ -185,7 +193,7 @@ class Distillation:
         return self.channel.publish(rescaled_actor)
 
     def _after_step(self, count: int) -> None:
-        if count % self.actor_update_interval == 0 and not self._beside_update:
+        if count % self.actor_update_interval == 0 and not self._publishes_elsewhere:
             self.publish_actor()
 
     def _distill_share(self, until_publish: bool = False) -> bool:
@@ -200,37 +208,55 @@ class Distillation:
                 return True
         return False
 
-    def _steps_beside(self, storage: ReplaySample) -> int:
-        """How many steps ``_distill_share(until_publish=True)`` would take, if none is skipped."""
-        step_size = storage.target_values.shape[0] * self.distiller.batch_size
-        due = self.actor_update_interval - self.distiller.steps % self.actor_update_interval
-        return min(self.pacer.steps_behind(step_size), due)
-
     def _submit_beside(self) -> None:
-        """Send the child the steps beside this update, drawn as the thread of "beside" would draw them."""
+        """Send the child the batch's share, drawn as inline distilling would draw it if no step is
+        skipped (the rest, if any, is distilled after the update)."""
         assert self._process is not None
         storage = self.replay.shared_storage()
         if storage is None:
             return
+        step_size = storage.target_values.shape[0] * self.distiller.batch_size
         indices = []
-        for _ in range(self._steps_beside(storage)):
+        for _ in range(self.pacer.steps_behind(step_size)):
             index = self.replay.sample_index(self.distiller.batch_size)
             assert index is not None
             indices.append(index.tolist())
         if indices:
             self._submitted.enter_context(self.lock.shared())  # a save waits for the child's steps
-            self._process.submit(storage, indices, self.distiller.learning_rate())
+            self._statistics_count = self.learner.value_net.count.item()
+            self._process.submit(
+                storage,
+                indices,
+                self.distiller.learning_rate(),
+                self.distiller.steps,
+                self.actor_update_interval,
+            )
+
+    def _send_statistics(self) -> None:
+        """The learner's PopArt statistics, to the child's steps due to publish (once per request)."""
+        assert self._process is not None
+        value_net = self.learner.value_net
+        self._process.send_statistics((value_net.mu, value_net.nu, value_net.count))
 
     def _count_beside(self) -> None:
-        """Wait for the child's steps and count them, in order (a step due to publish publishes)."""
-        if self._process is None or not self._process.in_flight:
+        """Wait for the child's steps and count them, in order, publishing the snapshots it handed back."""
+        process = self._process
+        if process is None or not process.in_flight:
             return
         try:
-            outcomes = self._process.outcomes()
+            if not process.statistics_sent:
+                self._send_statistics()  # the update did not move them: a skipped step
+            outcomes = process.outcomes()
         finally:
             self._release_submitted()
-        for outcome in outcomes:
-            self.distiller.account(outcome)
+        self._publishes_elsewhere = True
+        try:
+            for outcome, published in outcomes:
+                self.distiller.account(outcome)
+                if published is not None:
+                    self.channel.publish(lambda: published)  # noqa: B023 (published now)
+        finally:
+            self._publishes_elsewhere = False
 
     def _release_submitted(self) -> None:
         with self._submitted_lock:
@@ -276,10 +302,22 @@ class Distillation:
         self.pacer.add_learned(batch.n_steps * batch.n_trajectories)
         if self.mode == "beside":
             assert self._beside is not None and self._share is None, "a share is distilled per update"
-            self._beside_update = True
+            self._publishes_elsewhere = True
             self._share = self._beside.submit(self._distill_share, until_publish=True)
         elif self.mode == "process":
             self._submit_beside()
+
+    def after_step(self) -> None:
+        """Mode "process": once the update has moved the learner's PopArt statistics (it does once), send
+        them to the child, whose steps due to publish wait for them."""
+        process = self._process
+        if (
+            process is not None
+            and process.in_flight
+            and not process.statistics_sent
+            and self.learner.value_net.count.item() != self._statistics_count
+        ):
+            self._send_statistics()
 
     def after_update(self) -> None:
         """Distill the batch's share inline, or wait until the thread beside the learner or the workers
@@ -298,7 +336,7 @@ class Distillation:
             except Exception as error:
                 raise DistillError(f"the distill thread failed: {error!r}") from error
             finally:
-                self._beside_update = False
+                self._publishes_elsewhere = False
             if publish_due:
                 self.publish_actor()
             self._distill_share()

@@ -469,7 +469,7 @@ class VMPO(LearnerAlgorithm):
             ent_coef=self.ent_coef,
             max_grad_norm=self.max_grad_norm,
             on_step=self._count_update,
-            after_step=self._refresh_target_every_interval,
+            after_step=self._after_learner_step,
             lock=self._params_lock,
         )
         start_state = lambda batch: self.runner.start_state(self.learner_model, batch)  # noqa: E731

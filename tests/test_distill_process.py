@@ -14,21 +14,25 @@ from sb3_ald.distill import DistillError
 from sb3_ald.sync import Pacer
 
 
-@pytest.mark.parametrize("actor_update_interval", [1, 3])
-def test_a_distill_process_computes_what_distilling_inline_does(actor_update_interval):
-    """The child takes the steps beside each update that a thread would (up to one due to publish), on the
-    samples the thread would draw, and the caller counts them and does the rest: bit for bit inline's."""
+@pytest.mark.parametrize("learner_objective", ["vmpo", "ppo"])
+@pytest.mark.parametrize("actor_update_interval", [1, 2, 3])
+def test_a_distill_process_computes_what_distilling_inline_does(actor_update_interval, learner_objective):
+    """The child takes each update's whole share (its steps due to publish waiting for the learner's PopArt
+    statistics), on the samples inline distilling would draw, and the caller counts them and publishes the
+    snapshots it hands back: bit for bit inline's, the acting copy's publishes included."""
     runs = []
     for kwargs in ({"n_distill_workers": 0}, {"n_distill_workers": 1, "distill_in": "process"}):
         model = make_ald(
             async_learner=False, target_dprl=2.0, actor_update_interval=actor_update_interval,
-            torch_threads=1, **kwargs,
+            torch_threads=1, learner_objective=learner_objective, n_minibatches=2, **kwargs,
         )  # fmt: skip
         model.learn(512)
-        runs.append((params(model.policy), params(model.learner), model.distillation.distiller.steps))
+        actor = {k: v.clone() for k, v in model.policy.state_dict().items()}
+        runs.append((actor, params(model.learner), model.distillation.distiller.steps, model.acting_version))
         assert children() == [] and worker_threads() == []
-    (actor_inline, learner_inline, steps_inline), (actor, learner, steps) = runs
-    assert steps == steps_inline > 0
+    (actor_inline, learner_inline, steps_inline, version_inline), (actor, learner, steps, version) = runs
+    assert steps == steps_inline > 0 and version == version_inline > 0
+    assert model.distillation.process.steps_run == steps  # none was left to distill after an update
     th.testing.assert_close(actor, actor_inline, rtol=0, atol=0)
     th.testing.assert_close(learner, learner_inline, rtol=0, atol=0)
 
