@@ -136,7 +136,9 @@ CartPoleNoVel-v1:
 # in one queue, against 62 s and 1.99x (experiments/results/wallclock/pendulum-distill-process/).
 # V-MPO's KL multiplier starts at 0.1, not 1 (issue 33, 2026-12-25; the paper sweeps 0.1 to 5): seeds 0-4
 # -265 / -269 / -593 / -237 / -434 (mean -360) against -398 / -607 / -680 / -473 / -413 (-514) on the same
-# machine (experiments/results/probes/README.md, other-machine/).
+# machine (experiments/results/probes/README.md, other-machine/); over seeds 0-9, -464. The learner's heads
+# take a ReLU layer of 64 each, as the actor's (issue 33, 2026-12-25): over seeds 0-9 -360 (worst -530) against
+# -464 (worst -845), ahead in 7 of 10 and in 4 of the 5 fresh seeds (experiments/results/probes/README.md).
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -156,7 +158,8 @@ PendulumNoVel-v1:
   eps_alpha_cov: !!float 1e-6
   policy_kwargs: {lstm_hidden_size: 64, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
   learner_policy: GTrXLPolicy
-  learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
+  learner_policy_kwargs:
+    {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
   learner_kl_coef: 0.0
   n_distill_workers: 1
   distill_in: process
