@@ -70,9 +70,10 @@ class RayActor:
             for _ in range(count):
                 yield self.actor.rollout()
         except Exception:
-            yield self.actor.failure()
+            failure = self.actor.failure()
             with contextlib.suppress(Exception):  # a broken env may not close either: its error is reported
-                self.close()  # the pool replaces a failed actor
+                self.close()  # before the report, so the replacement never runs beside an open env
+            yield failure
 
     def close(self) -> None:
         """Close the env, once (a failed actor closes it itself; the pool asks the others at stop)."""
