@@ -25,6 +25,7 @@ from stable_baselines3.common.monitor import Monitor
 from sb3_ald.actor_runtimes import RuntimeFactory, make_runtime
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.distributions import env_actions
+from sb3_ald.noise import HeldNoise
 from sb3_ald.observations import (
     Obs,
     assign_obs,
@@ -51,6 +52,7 @@ class ActorSpec:
     action_space: spaces.Space
     n_steps: int
     runtime: str | RuntimeFactory = "auto"  # what acts: see sb3_ald.actor_runtimes
+    noise_hold: int = 1  # env steps each Gaussian noise draw is held for: see sb3_ald.noise
 
 
 @dataclass
@@ -118,6 +120,8 @@ class ActorLoop:
         self._obs = self._policy_obs(self.env.reset(seed=self.seed)[0])
         self._start = True
         self._state = self.runtime.initial_state(1)
+        hold = self.spec.noise_hold
+        self._noise = HeldNoise(hold, self.policy.action_dist) if hold > 1 else None
         self.partial_steps = 0  # env steps of the trajectory under way
 
     def load(self, state_dict: dict[str, Any], version: int) -> None:
@@ -154,7 +158,7 @@ class ActorLoop:
             logits, state = runtime.forward(
                 index_obs(obs_buf, slice(t, t + 1)), state, start if self._start else None
             )
-            action = runtime.sample(logits)[0]
+            action = self._sample(logits)
             env_action = env_actions(self.spec.action_space, action)
             obs, reward, terminated, truncated, info = env.step(
                 env_action.item() if action.ndim == 0 else env_action
@@ -194,6 +198,13 @@ class ActorLoop:
             time.thread_time() - began,
             self.incarnation,
         )
+
+    def _sample(self, logits: np.ndarray) -> np.ndarray:
+        """The step's action for ``logits`` [1, P]: the runtime's draw, or with the noise held."""
+        if self._noise is None:
+            return self.runtime.sample(logits)[0]
+        start = th.ones(1) if self._start else None
+        return self._noise.sample(th.from_numpy(logits), start).numpy()[0]
 
     def failure(self) -> ActorFailure:
         """The message for the exception being handled."""

@@ -82,6 +82,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     actor_runtime: Any
     ray_actor_options: dict[str, Any] | None = None  # what models saved before the setting existed load with
     torch_threads: int | str = AUTO  # what models saved before the setting existed load with
+    noise_hold: int = 1  # likewise
 
     def _make_objective(self) -> Objective:
         """The learner's objective, built once the models and the runner are."""
@@ -122,6 +123,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self.max_actor_restarts,
             self.seed,
             self.ray_actor_options,
+            self.noise_hold,
         )
         self.parts: list[Part] = []  # what runs beside the learner (ALD: distillation)
 
@@ -386,6 +388,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
             self.action_space,  # type: ignore[arg-type]
             self.n_steps,
             self.actor_runtime,
+            self.noise_hold,
         )
 
     # ------------------------------------------------------------------ learning (learner thread)

@@ -280,11 +280,15 @@ class DiagGaussian(ActionDistribution):
         var_ratio = th.exp(2 * (p_log_std - q_log_std))
         return (q_log_std - p_log_std + 0.5 * (var_ratio + (p_mean - q_mean) ** 2 * inv_var_q - 1)).sum(-1)
 
-    def sample(self, params: th.Tensor, deterministic: bool = False) -> th.Tensor:
+    def sample(
+        self, params: th.Tensor, deterministic: bool = False, noise: th.Tensor | None = None
+    ) -> th.Tensor:
+        """``mean + std * noise``, with ``noise`` standard normal draws of the mean's shape (None: fresh
+        ones; :mod:`sb3_ald.noise` holds them over several steps)."""
         mean, log_std = self._split(params)
         if deterministic:
             return mean
-        return mean + th.exp(log_std) * th.randn_like(mean)
+        return mean + th.exp(log_std) * (th.randn_like(mean) if noise is None else noise)
 
     def m_step_log_prob(self, params: th.Tensor, old_params: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """MPO's decoupled M-step: log N(a; m, s_old) + log N(a; m_old, s) (Abdolmaleki et al. 2018,

@@ -35,6 +35,7 @@ from sb3_ald.algorithm import LearnerAlgorithm, check_spaces
 from sb3_ald.checks import check_fraction, check_int, check_positive, check_rate
 from sb3_ald.learning.objective import VMPOObjective
 from sb3_ald.learning.ppo import PPOObjective
+from sb3_ald.noise import check_noise_hold
 from sb3_ald.policies import (
     POLICY_ALIASES,
     AsymmetricPolicy,
@@ -92,6 +93,7 @@ class VMPOArguments(TypedDict, total=False):
     ray_actor_options: dict[str, Any] | None
     actor_runtime: str | RuntimeFactory
     actor_latency_budget_us: float | None
+    noise_hold: int
     stats_window_size: int
     tensorboard_log: str | None
     policy_kwargs: dict[str, Any] | None
@@ -193,6 +195,9 @@ class VMPO(LearnerAlgorithm):
     :param actor_latency_budget_us: the paper's T_actor: if given, the actor's p99 latency of one
         acting step at batch 1 (that runtime, without the env) is measured on this machine when the
         model is set up, and a model whose actor cannot meet the budget is refused.
+    :param noise_hold: env steps each draw of the acting Gaussian's noise is held for while training (Box
+        actions; 1: a fresh draw each step): exploration correlated in time, as gSDE's ``sde_sample_freq``
+        gives SB3's policies (:mod:`sb3_ald.noise`). ``predict`` draws afresh each step.
     :param stats_window_size: episodes the ``rollout/`` means are taken over (SB3's).
     :param tensorboard_log: folder of the TensorBoard runs (None: no TensorBoard).
     :param policy_kwargs: the policy's constructor arguments (``lstm_hidden_size``, ``d_model``, ...).
@@ -215,6 +220,7 @@ class VMPO(LearnerAlgorithm):
     learner_objective: str = "vmpo"
     clip_range: float = 0.2
     n_minibatches: int = 1
+    noise_hold: int = 1
 
     def __init__(
         self,
@@ -253,6 +259,7 @@ class VMPO(LearnerAlgorithm):
         ray_actor_options: dict[str, Any] | None = None,
         actor_runtime: str | RuntimeFactory = "auto",
         actor_latency_budget_us: float | None = None,
+        noise_hold: int = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -275,6 +282,7 @@ class VMPO(LearnerAlgorithm):
             ("n_epochs", n_epochs),
             ("queue_size", queue_size),
             ("n_minibatches", n_minibatches),
+            ("noise_hold", noise_hold),
         ):
             check_int(name, value, 1)
         if learner_objective not in OBJECTIVES:
@@ -377,6 +385,7 @@ class VMPO(LearnerAlgorithm):
             self.ray_actor_options = ray_actor_options
             self.actor_runtime = actor_runtime
             self.actor_latency_budget_us = actor_latency_budget_us
+            self.noise_hold = noise_hold
             self._n_updates = 0  # saved with the model, so a loaded model keeps counting
             # saved with the model: whether its policy saw VecNormalize's observations, which export carries
             self.normalized_obs = bool(getattr(self.get_vec_normalize_env(), "norm_obs", False))
@@ -447,6 +456,7 @@ class VMPO(LearnerAlgorithm):
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         ).to(self.device)
         check_runtime(self.actor_runtime, self.policy)
+        check_noise_hold(self.noise_hold, self.policy.action_dist)
         if self.actor_latency_budget_us is not None:
             self.actor_latency = check_actor_latency(
                 self.actor_runtime, self.policy, self.observation_space, self.actor_latency_budget_us

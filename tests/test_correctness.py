@@ -354,10 +354,13 @@ def test_huge_rewards_stop_training_with_the_batch_statistics(async_learner):
 
 
 # ---------------------------------------------------------------------- exact resume
-@pytest.mark.parametrize("algo", ["ald", "ald-process", "vmpo"])
+@pytest.mark.parametrize("algo", ["ald", "ald-process", "vmpo", "vmpo-held-noise"])
 def test_save_load_and_replay_resume_bit_identically(tmp_path, algo):
     def make():
         env = vec_env(3)
+        if algo == "vmpo-held-noise":  # the split falls inside a held draw (80 steps per env, held 3)
+            env = make_vec_env("Pendulum-v1", n_envs=3, seed=0, vec_env_cls=DummyVecEnv)
+            return VMPO("LstmPolicy", env, n_steps=8, batch_size=4, seed=0, async_learner=False, noise_hold=3)
         if algo.startswith("ald"):
             distill_in = "process" if algo == "ald-process" else "threads"
             return make_ald(env=env, async_learner=False, distill_in=distill_in)

@@ -81,6 +81,7 @@ def make_acting(
     max_restarts: int,
     seed: int | None,
     ray_actor_options: dict[str, Any] | None = None,
+    noise_hold: int = 1,
 ) -> Acting:
     """The acting source for ``actors``.
 
@@ -93,10 +94,12 @@ def make_acting(
     :param max_restarts: replacements of dead actors a pool allows before it raises.
     :param seed: the pool's seed.
     :param ray_actor_options: Ray's options of each Ray actor (None: spread over the nodes).
+    :param noise_hold: env steps batched acting holds each Gaussian noise draw for (a pool's actors take
+        theirs from ``spec``).
     """
     non_finite = NonFiniteWarning()  # a warning at the first non-finite reward or observation
     if actors == "vecenv":
-        return VecEnvActing(policy, device, non_finite)
+        return VecEnvActing(policy, device, non_finite, noise_hold)
     return PoolActing(actors, device, non_finite, channel, check, spec, max_restarts, seed, ray_actor_options)
 
 

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_ald.buffers import TrajectoryBatch
 from sb3_ald.channel import Published
 from sb3_ald.distributions import env_actions
+from sb3_ald.noise import HeldNoise
 from sb3_ald.non_finite import NonFiniteWarning
 from sb3_ald.observations import assign_obs, index_obs, obs_as_tensor, obs_zeros
 from sb3_ald.policies import RecurrentSequencePolicy, index_state
@@ -35,12 +36,19 @@ class VecEnvActing:
     :param policy: the acting copy (its owner swaps in new parameters between rollouts).
     :param device: where the rollout's tensors go (the learner's device).
     :param non_finite: warns at the first NaN or inf reward or observation.
+    :param noise_hold: env steps each Gaussian noise draw is held for (:mod:`sb3_ald.noise`; 1: a fresh
+        draw each step).
     """
 
     def __init__(
-        self, policy: RecurrentSequencePolicy, device: th.device, non_finite: NonFiniteWarning
+        self,
+        policy: RecurrentSequencePolicy,
+        device: th.device,
+        non_finite: NonFiniteWarning,
+        noise_hold: int = 1,
     ) -> None:
         self.policy, self.device, self.non_finite = policy, device, non_finite
+        self.noise = HeldNoise(noise_hold, policy.action_dist) if noise_hold > 1 else None
         self.time = Throughput()  # acting time and env steps (``time/actor_sps``)
         self.state: Any = None  # the acting copy's recurrent state over the envs, carried across rollouts
 
@@ -63,10 +71,13 @@ class VecEnvActing:
         logger.record("time/actor_sps", self.time.pop()[0])
 
     def state_dict(self) -> dict[str, Any]:
-        return {"acting_state": self.state}
+        noise = None if self.noise is None else self.noise.state_dict()
+        return {"acting_state": self.state, "noise": noise}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.state = state["acting_state"]
+        if self.noise is not None and state.get("noise") is not None:  # saved with the same noise_hold
+            self.noise.load_state_dict(state["noise"])
 
     def collect(
         self, algo: OnPolicyAlgorithm, callback: BaseCallback, n_steps: int
@@ -96,7 +107,10 @@ class VecEnvActing:
             starts = episode_starts[t] if algo._last_episode_starts.any() else None
             with th.no_grad():
                 logits[t], state = policy.act(index_obs(observations, t), starts, state)
-                actions[t] = dist.sample(logits[t])
+                if self.noise is None:
+                    actions[t] = dist.sample(logits[t])
+                else:
+                    actions[t] = self.noise.sample(logits[t], starts)
             try:
                 new_obs, rewards, dones, infos = env.step(
                     env_actions(algo.action_space, actions[t].cpu().numpy())
