@@ -43,8 +43,8 @@ class HeldNoise:
         self.age: th.Tensor | None = None  # [streams], steps each draw has acted
 
     def next(self, shape: tuple[int, ...], starts: th.Tensor | None, device: th.device) -> th.Tensor:
-        """This step's noise, ``shape`` [streams, *action_shape]; ``starts`` [streams] marks the streams whose
-        episode begins at this step (None: none)."""
+        """This step's noise, of ``shape`` ``[streams, *action_shape]``; ``starts`` [streams] marks the
+        streams whose episode begins at this step (None: none)."""
         if self.noise is None or self.age is None or self.noise.shape != shape:
             self.noise, self.age = th.randn(shape, device=device), th.zeros(shape[0], dtype=th.long)
         else:
