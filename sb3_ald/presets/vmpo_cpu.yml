@@ -71,7 +71,9 @@ CartPoleNoVel-v1:
 # normalised and rl-zoo3's RecurrentPPO gamma 0.9. The best of what was tried at 100k env steps (issue 13;
 # experiments/results/external/PendulumNoVel-v1_diagnosis.jsonl): credit over longer stretches (T_U 40,
 # V-trace lambda 0.95), a hidden ReLU layer of 64 before each head, gradients clipped at 0.5 and tight trust
-# regions on the Gaussian's mean and std. Still far from RecurrentPPO there.
+# regions on the Gaussian's mean and std. The Gaussian's noise held for 4 env steps (noise_hold; RecurrentPPO's
+# entry resamples gSDE every 4): seeds 0-9 -606 (worst -844) against -847 (worst -1,179), ahead in every seed
+# (issue 33, 2026-12-25; experiments/results/probes/held_noise.jsonl). Still far from RecurrentPPO there.
 PendulumNoVel-v1:
   policy: LstmPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
@@ -88,6 +90,7 @@ PendulumNoVel-v1:
   max_grad_norm: 0.5
   eps_alpha_mean: !!float 1e-3
   eps_alpha_cov: !!float 1e-6
+  noise_hold: 4
   policy_kwargs: {lstm_hidden_size: 64, net_arch: {pi: [64], vf: [64]}, activation_fn: ReLU}
 
 # MiniGrid-MemoryS7-v0 (sb3-ald[benchmarks]): the default entry on MiniGrid's image alone (ImgObsWrapper;
