@@ -6,6 +6,8 @@ resampled every 4 steps (rl-zoo3's ``sde_sample_freq: 4``) for the same reason. 
 for ``hold`` steps, and drawing afresh at its episode starts, explores over longer stretches. Each action
 is still ``mean + std * eps`` with ``eps`` standard normal, so the behaviour log-probabilities that
 V-trace and the objectives take per step are those of the step's marginal, as SB3's gSDE treats its own.
+On PendulumNoVel-v1 it lifts VMPO-LSTM, whose entry holds 4 steps, and not ALD
+(``experiments/results/probes/held_noise.jsonl``).
 """
 
 from __future__ import annotations
