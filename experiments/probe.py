@@ -3,13 +3,13 @@
     python experiments/probe.py --algo vmpo --env PendulumNoVel-v1 --steps 100000 \\
         learner_objective=ppo n_epochs=10 n_minibatches=8 n_steps=128
 
-The entry is the V-MPO CPU preset's (`ald_cpu.yml` or `vmpo_cpu.yml`; `--algo gtrxl-ppo`: the GTrXL-PPO
-baseline's, `vmpo_gtrxl_ppo_cpu.yml`) with the overrides on top, the learner
-inline (one result per seed). It prints one JSON line (appended to --out): the deterministic return over 20
-episodes on an env seeded apart, the wall-clock, and the objective's statistics averaged over the last 50
-steps that logged them (PPO: clip fraction, approx KL to the target and its closed form, the share of
-V-trace's ratios clipped, entropy; V-MPO: its KL to the target, the temperature eta, the top half's effective
-sample size; ALD: the actor's KL to its teacher at each distill step).
+The entry is the V-MPO CPU preset's (`ald_cpu.yml` or `vmpo_cpu.yml`; `--algo ald-ppo`: ALD with PPO's,
+`ald_ppo_cpu.yml`; `--algo gtrxl-ppo`: the GTrXL-PPO baseline's, `vmpo_gtrxl_ppo_cpu.yml`) with the overrides
+on top, the learner inline (one result per seed). It prints one JSON line (appended to --out): the
+deterministic return over 20 episodes on an env seeded apart, the wall-clock, and the objective's statistics
+averaged over the last 50 steps that logged them (PPO: clip fraction, approx KL to the target and its closed
+form, the share of V-trace's ratios clipped, entropy; V-MPO: its KL to the target, the temperature eta, the
+top half's effective sample size; ALD: the actor's KL to its teacher at each distill step).
 With --eval-learner, ALD's learner is evaluated on the same episodes too: the gap to the actor is what
 distillation loses.
 """
@@ -40,6 +40,7 @@ STATS = (
 #: --algo -> (bench external's method, the preset family): the V-MPO entries, or the GTrXL-PPO baseline's
 FAMILIES = {
     "ald": ("ald", "ald"),
+    "ald-ppo": ("ald-ppo", "ald_ppo"),
     "vmpo": ("vmpo-lstm", "vmpo"),
     "gtrxl-ppo": ("gtrxl-ppo", "vmpo_gtrxl_ppo"),
 }
@@ -83,7 +84,7 @@ def build(algo: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple
         env = VecNormalize(env, **normalize)
     kwargs = constructor_kwargs(entry)
     kwargs.pop("n_envs", None)
-    cls = ALD if algo == "ald" else VMPO
+    cls = ALD if algo.startswith("ald") else VMPO
     return cls(env=env, seed=seed, async_learner=False, **kwargs), kwargs
 
 
@@ -107,7 +108,7 @@ def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = Fa
     history: list[dict[str, float]] = []
     model.objective.stats.listeners.append(history.append)
     distilled: list[dict[str, float]] = []  # ALD: how far each distill step finds the actor from its teacher
-    if algo == "ald":
+    if isinstance(model, ALD):
         model.distillation.distiller.stats.listeners.append(distilled.append)
     began = time.perf_counter()
     model.learn(steps)
@@ -116,7 +117,7 @@ def probe(algo: str, env_id: str, seed: int, steps: int, eval_learner: bool = Fa
     eval_env = external.with_training_statistics(test_envs, model.get_env())
     mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=20, deterministic=True)
     learner = {}
-    if eval_learner and algo == "ald":  # the learner itself on the same episodes: what distillation loses
+    if eval_learner and isinstance(model, ALD):  # the learner on the same episodes: what distillation loses
         eval_env.seed(seed + 1000)
         learner_mean, _ = evaluate_policy(model.learner, eval_env, n_eval_episodes=20, deterministic=True)
         learner = {"eval_learner_deterministic": round(float(learner_mean), 2)}

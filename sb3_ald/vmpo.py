@@ -85,6 +85,7 @@ class VMPOArguments(TypedDict, total=False):
     learner_objective: str
     clip_range: float
     n_minibatches: int
+    normalize_advantage: bool
     async_learner: bool
     queue_size: int
     torch_threads: int | str
@@ -168,6 +169,9 @@ class VMPO(LearnerAlgorithm):
         actor's and the target's ratio on them can be huge.
     :param n_minibatches: PPO's gradient steps per pass over a batch, each on a group of its trajectories
         (V-MPO takes one step per pass, on the whole batch).
+    :param normalize_advantage: PPO: standardise each minibatch's advantages (mean 0, std 1), as SB3's PPO
+        does; else they stay on the scale of PopArt's normalised values, where a small advantage leaves the
+        value loss to shape the shared trunk. V-MPO's E-step is invariant to their scale.
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
         False runs each update inline, deterministically for a fixed seed.
     :param queue_size: rollouts the learner queue holds before the actors wait.
@@ -220,6 +224,7 @@ class VMPO(LearnerAlgorithm):
     learner_objective: str = "vmpo"
     clip_range: float = 0.2
     n_minibatches: int = 1
+    normalize_advantage: bool = False
     noise_hold: int = 1
 
     def __init__(
@@ -251,6 +256,7 @@ class VMPO(LearnerAlgorithm):
         learner_objective: str = "vmpo",
         clip_range: float = 0.2,
         n_minibatches: int = 1,
+        normalize_advantage: bool = False,
         async_learner: bool = True,
         queue_size: int = 4,
         torch_threads: int | str = "auto",
@@ -377,6 +383,7 @@ class VMPO(LearnerAlgorithm):
             self.learner_objective = learner_objective
             self.clip_range = clip_range
             self.n_minibatches = n_minibatches
+            self.normalize_advantage = normalize_advantage
             self.async_learner = async_learner
             self.queue_size = queue_size
             self.torch_threads = torch_threads
@@ -490,6 +497,7 @@ class VMPO(LearnerAlgorithm):
                 n_minibatches=self.n_minibatches,
                 clip_range=self.clip_range,
                 dual_clip=DUAL_CLIP,
+                normalize_advantage=self.normalize_advantage,
                 rho_bar=1.0,
                 **common,
             )

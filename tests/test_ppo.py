@@ -45,12 +45,8 @@ def prepared(model: GTrXLPolicy, envs: int = 4) -> tuple[Runner, object]:
     return runner, runner.prepare(rollout(envs=envs))
 
 
-def test_the_loss_is_the_clipped_surrogate_on_vtrace_advantages_plus_value_loss_minus_entropy():
-    model = learner()
-    runner, batch = prepared(model)
-    objective = ppo(model, runner)
-    loss, value_targets, stats = objective.loss(batch)
-    # the same, composed by hand from the model's outputs and the reference-checked functions
+def by_hand(model: GTrXLPolicy, batch, normalize_advantage: bool = False):
+    """The loss and value targets, composed from the model's outputs and the reference-checked functions."""
     out = model.forward_sequence(batch.observations, batch.episode_starts, batch.learner_state)
     dist, popart, steps = model.action_dist, model.value_net, batch.n_steps
     behaviour = dist.log_prob(batch.behaviour_logits, batch.actions)
@@ -61,18 +57,39 @@ def test_the_loss_is_the_clipped_surrogate_on_vtrace_advantages_plus_value_loss_
         behaviour, target, batch.rewards, values[:steps], values[steps], *ends, 0.99,
         truncation_values=batch.truncation_values,
     )  # fmt: skip
-    surrogate = clipped_surrogate(
-        dist.log_prob(out.logits[:steps], batch.actions), target, returns.advantages / popart.std, 0.2
-    )
+    advantages = returns.advantages / popart.std
+    if normalize_advantage:  # as SB3's PPO: over the minibatch, with its 1e-8
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    surrogate = clipped_surrogate(dist.log_prob(out.logits[:steps], batch.actions), target, advantages, 0.2)
     value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
     entropy = dist.entropy(out.logits[:steps]).mean()
-    th.testing.assert_close(loss, surrogate.loss + 0.5 * value_loss - 0.01 * entropy)
-    th.testing.assert_close(value_targets, returns.vs)
+    return surrogate.loss + 0.5 * value_loss - 0.01 * entropy, returns.vs
+
+
+def test_the_loss_is_the_clipped_surrogate_on_vtrace_advantages_plus_value_loss_minus_entropy():
+    model = learner()
+    runner, batch = prepared(model)
+    objective = ppo(model, runner)
+    loss, value_targets, stats = objective.loss(batch)
+    expected_loss, expected_targets = by_hand(model, batch)
+    th.testing.assert_close(loss, expected_loss)
+    th.testing.assert_close(value_targets, expected_targets)
     # the target lags the model, so the ratios are not 1 and some leave the clip range
     assert stats["train/approx_kl"] > 0 and 0 < stats["train/clip_fraction"] <= 1
     assert 0 <= stats["train/rho_clipped"] <= 1
+    dist, steps = model.action_dist, batch.n_steps
+    out = model.forward_sequence(batch.observations, batch.episode_starts, batch.learner_state)
     kl = dist.kl(batch.target_logits, out.logits[:steps]).mean()  # KL(pi_T || pi_L), closed form
     assert stats["train/kl_target"] == pytest.approx(kl.item(), rel=1e-5) and kl > 0
+
+
+def test_normalize_advantage_standardises_each_minibatchs_advantages():
+    model = learner()
+    runner, batch = prepared(model)
+    plain = ppo(model, runner).loss(batch).loss
+    loss = ppo(model, runner, normalize_advantage=True).loss(batch).loss
+    th.testing.assert_close(loss, by_hand(model, batch, normalize_advantage=True)[0])
+    assert not th.allclose(loss, plain)  # the advantages here are not already standardised
 
 
 def test_an_update_takes_n_epochs_passes_of_n_minibatches_steps_and_popart_moves_once():
@@ -131,13 +148,14 @@ def small(cls, objective: str, **kwargs):
 
 @pytest.mark.parametrize("cls", [VMPO, ALD])
 def test_learner_objective_picks_the_objective_and_a_saved_model_keeps_it(cls, tmp_path):
-    vmpo, model = small(cls, "vmpo"), small(cls, "ppo", n_epochs=2, n_minibatches=2)
+    vmpo, model = small(cls, "vmpo"), small(cls, "ppo", n_epochs=2, n_minibatches=2, normalize_advantage=True)
     assert isinstance(vmpo.objective, VMPOObjective) and isinstance(model.objective, PPOObjective)
     model.learn(32)
     assert model.n_updates == 2 * 2 * 2  # two batches, two passes, two minibatches
     model.save(tmp_path / "ppo.zip")
     loaded = cls.load(tmp_path / "ppo.zip")
     assert isinstance(loaded.objective, PPOObjective) and loaded.n_minibatches == 2
+    assert loaded.objective.normalize_advantage and not vmpo.normalize_advantage
     obs = np.zeros((1, *model.observation_space.shape), np.float32)
     action, loaded_action = (m.predict(obs, deterministic=True)[0] for m in (model, loaded))
     assert np.array_equal(loaded_action, action)

@@ -41,6 +41,8 @@ class PPOObjective:
     :param n_minibatches: groups of trajectories per pass, each one gradient step.
     :param clip_range: the surrogate's clip of the ratio to the target, ``[1 - clip, 1 + clip]``.
     :param dual_clip: bound a negative advantage's objective below by ``dual_clip * A`` (None: PPO's own).
+    :param normalize_advantage: standardise each minibatch's advantages (mean 0, std 1), as SB3's PPO does;
+        else they are on the scale of PopArt's normalised values.
     :param use_vtrace: correct for the behaviour policy with V-trace's importance ratios (else none).
     :param vtrace_lambda: V-trace's trace coefficient (1: n-step targets).
     :param rho_bar: V-trace's clip of the importance ratios ``pi_T / pi_A`` (and of the traces).
@@ -64,6 +66,7 @@ class PPOObjective:
         clip_range: float,
         dual_clip: float | None,
         use_vtrace: bool,
+        normalize_advantage: bool = False,
         vtrace_lambda: float,
         rho_bar: float,
         vf_coef: float,
@@ -78,6 +81,7 @@ class PPOObjective:
         self.gamma, self.n_epochs, self.n_minibatches = gamma, n_epochs, n_minibatches
         self.clip_range, self.dual_clip, self.rho_bar = clip_range, dual_clip, rho_bar
         self.use_vtrace, self.vtrace_lambda = use_vtrace, vtrace_lambda
+        self.normalize_advantage = normalize_advantage
         self.vf_coef, self.ent_coef = vf_coef, ent_coef
         self.terms = list(terms)
         self.guarded_step = GuardedStep(model, max_grad_norm, on_step, after_step, lock)
@@ -103,6 +107,8 @@ class PPOObjective:
         logits = out.logits[:steps]
         log_probs = dist.log_prob(logits, batch.actions)
         advantages = returns.advantages / popart.std  # on the scale of PopArt's normalised values
+        if self.normalize_advantage and advantages.numel() > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         clip = self.clip_range, self.dual_clip
         surrogate = clipped_surrogate(log_probs, target_log_probs, advantages, *clip)
         value_loss = popart.normalised_value_loss(out.values[:steps], returns.vs)
