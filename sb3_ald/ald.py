@@ -159,7 +159,7 @@ class ALD(VMPO):
             n_workers=self.n_distill_workers,
             actor_update_interval=self.actor_update_interval,
             target_dprl=self.target_dprl,
-            mode=distill_mode(self.async_learner, self.n_distill_workers, self.distill_in),
+            mode=distill_mode(self.learns_in_thread, self.n_distill_workers, self.distill_in),
             paced=self.learner_loop.paced,
             learning_rate=self._distill_lr,
             seed=self.seed,

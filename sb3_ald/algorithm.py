@@ -37,7 +37,7 @@ from sb3_ald.learning.objective import Objective
 from sb3_ald.learning.runner import Runner
 from sb3_ald.observations import check_observation_space
 from sb3_ald.policies import RecurrentSequencePolicy
-from sb3_ald.threads import AUTO, intra_op_threads, torch_threads
+from sb3_ald.threads import AUTO, intra_op_threads, learner_thread_pays, torch_threads
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="LearnerAlgorithm")
 
@@ -75,7 +75,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     batch_size: int
     queue_size: int
     target_update_interval: int
-    async_learner: bool
+    async_learner: bool | str
     actors: str
     n_actors: int
     max_actor_restarts: int
@@ -323,7 +323,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _start_workers(self) -> None:
         for part in self.parts:
             part.start()
-        if self.async_learner:
+        if self.learns_in_thread:
             self.learner_loop.start()
         assert self.env is not None
         self._refresh_acting_policy()
@@ -332,7 +332,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _finish_workers(self) -> None:
         """A ``learn()`` that ends normally trains on every rollout it counted before it returns."""
         self.acting.stop()
-        if self.async_learner:
+        if self.learns_in_thread:
             self.learner_loop.drain()
 
     def _stop_workers(self) -> None:
@@ -354,7 +354,7 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
     def _submit(self, rollout: TrajectoryBatch) -> None:
         for part in self.parts:
             part.check()
-        if self.async_learner:
+        if self.learns_in_thread:
             self.learner_loop.put(rollout)
         else:
             self.learner_loop.feed(rollout)
@@ -398,12 +398,20 @@ class LearnerAlgorithm(OnPolicyAlgorithm):
         return self.policy if self.learner is None else self.learner
 
     @property
+    def learns_in_thread(self) -> bool:
+        """Whether the learner runs in its own thread: ``async_learner``, or for ``"auto"`` what this machine
+        runs faster (:func:`~sb3_ald.threads.learner_thread_pays`)."""
+        if self.async_learner == AUTO:
+            return learner_thread_pays(self.actors, self.device, self.batch_size * self.n_steps)
+        return bool(self.async_learner)
+
+    @property
     def intra_op_threads(self) -> int:
         """Torch's intra-op threads while ``learn()`` runs: ``torch_threads``, or for ``"auto"`` a share of
         the cores between the threads that run torch at once (acting, the learner, the parts' workers)."""
         if self.torch_threads != AUTO:
             return int(self.torch_threads)
-        working = 1 + int(self.async_learner) + sum(part.n_threads for part in self.parts)
+        working = 1 + int(self.learns_in_thread) + sum(part.n_threads for part in self.parts)
         return intra_op_threads(working)
 
     @property

@@ -61,7 +61,7 @@ def check_distill_in(distill_in: str) -> None:
         raise ValueError(f"distill_in must be one of {DISTILL_IN}, got {distill_in!r}")
 
 
-def distill_mode(async_learner: bool, n_workers: int, distill_in: str = "threads") -> DistillMode:
+def distill_mode(learner_in_thread: bool, n_workers: int, distill_in: str = "threads") -> DistillMode:
     """The mode for a learner in its own thread or not, ``n_workers`` distill workers, and where they run
     (:data:`DISTILL_IN`)."""
     check_distill_in(distill_in)
@@ -69,7 +69,7 @@ def distill_mode(async_learner: bool, n_workers: int, distill_in: str = "threads
         return "inline"
     if distill_in == "process":
         return "process"
-    return "workers" if async_learner else "beside"
+    return "workers" if learner_in_thread else "beside"
 
 
 class Part(Protocol):

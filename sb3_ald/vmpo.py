@@ -47,7 +47,7 @@ from sb3_ald.preset import constructor_kwargs, load_preset, normalize_kwargs, wr
 from sb3_ald.processes import exit_if_reimporting_main, subproc_vec_env
 from sb3_ald.ray_pool import check_ray_installed
 from sb3_ald.registry import register_envs
-from sb3_ald.threads import check_torch_threads
+from sb3_ald.threads import check_async_learner, check_torch_threads
 
 SelfVMPO = TypeVar("SelfVMPO", bound="VMPO")
 
@@ -86,7 +86,7 @@ class VMPOArguments(TypedDict, total=False):
     clip_range: float
     n_minibatches: int
     normalize_advantage: bool
-    async_learner: bool
+    async_learner: bool | str
     queue_size: int
     torch_threads: int | str
     actors: str
@@ -173,7 +173,10 @@ class VMPO(LearnerAlgorithm):
         does; else they stay on the scale of PopArt's normalised values, where a small advantage leaves the
         value loss to shape the shared trunk. V-MPO's E-step is invariant to their scale.
     :param async_learner: learn in a thread fed by a bounded queue (acting and learning overlap);
-        False runs each update inline, deterministically for a fixed seed.
+        False runs each update inline, deterministically for a fixed seed. ``"auto"``: inline where updates
+        of fewer than 512 agent steps (``batch_size * n_steps``) share two CPU cores or fewer with batched
+        acting (``actors="vecenv"``), where it was the faster, else in the thread
+        (:func:`sb3_ald.threads.learner_thread_pays`; ``learns_in_thread`` says which).
     :param queue_size: rollouts the learner queue holds before the actors wait.
     :param torch_threads: torch's intra-op threads while ``learn()`` runs (restored after). ``"auto"``: one
         per op unless the machine has more than twice as many cores as threads running torch at once (then
@@ -257,7 +260,7 @@ class VMPO(LearnerAlgorithm):
         clip_range: float = 0.2,
         n_minibatches: int = 1,
         normalize_advantage: bool = False,
-        async_learner: bool = True,
+        async_learner: bool | str = "auto",
         queue_size: int = 4,
         torch_threads: int | str = "auto",
         actors: str = "vecenv",
@@ -299,6 +302,7 @@ class VMPO(LearnerAlgorithm):
             )
         check_positive("clip_range", clip_range)
         check_torch_threads(torch_threads)
+        check_async_learner(async_learner)
         check_fraction("gamma", gamma)
         check_fraction("vtrace_lambda", vtrace_lambda)
         check_fraction("top_fraction", top_fraction, allow_zero=False)

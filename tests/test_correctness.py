@@ -33,6 +33,7 @@ def make_ald(n_envs: int = 4, env=None, **kwargs) -> ALD:
         "seed": 0,
         "learner_policy_kwargs": SMALL_LEARNER,
         "n_distill_workers": 2,
+        "async_learner": True,  # the learner and distill threads these tests are about, on any machine
         **kwargs,
     }
     return ALD("LstmPolicy", env if env is not None else vec_env(n_envs), **kwargs)

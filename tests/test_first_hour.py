@@ -201,3 +201,39 @@ def test_learn_runs_at_the_models_torch_threads_and_restores_the_callers():
     model.close()
     with pytest.raises(ValueError, match="torch_threads must be 'auto' or an int >= 1, got 0"):
         VMPO("LstmPolicy", "IMaze-9-v0", n_envs=2, vec_env_cls=DummyVecEnv, torch_threads=0)
+
+
+@pytest.mark.parametrize(
+    ("actors", "device", "update_steps", "cores", "expected"),
+    [
+        ("vecenv", "cpu", 160, 2, False),  # small updates on two cores shared with batched acting: inline
+        ("vecenv", "cpu", 160, 1, False),
+        ("vecenv", "cpu", 640, 2, True),  # I-Maze's updates: the thread
+        ("vecenv", "cpu", 160, 4, True),
+        ("vecenv", "cuda", 160, 2, True),
+        ("processes", "cpu", 160, 2, True),
+        ("ray", "cpu", 160, 2, True),
+    ],
+)
+def test_auto_async_learner_is_inline_only_for_small_updates_on_two_cpu_cores_with_batched_acting(
+    actors, device, update_steps, cores, expected
+):
+    from sb3_ald.threads import learner_thread_pays
+
+    assert learner_thread_pays(actors, th.device(device), update_steps, cores) is expected
+
+
+def test_async_learner_auto_follows_the_machine_and_an_explicit_choice_wins():
+    from sb3_ald.threads import learner_thread_pays
+
+    settings = dict(n_envs=2, batch_size=2, vec_env_cls=DummyVecEnv, device="cpu")
+    auto = VMPO("LstmPolicy", "IMaze-9-v0", **settings)
+    assert auto.async_learner == "auto"
+    assert auto.learns_in_thread is learner_thread_pays("vecenv", th.device("cpu"), 2 * auto.n_steps)
+    for choice in (True, False):
+        model = VMPO("LstmPolicy", "IMaze-9-v0", async_learner=choice, **settings)
+        assert model.learns_in_thread is choice
+        model.close()
+    auto.close()
+    with pytest.raises(ValueError, match="async_learner must be True, False or 'auto', got 'yes'"):
+        VMPO("LstmPolicy", "IMaze-9-v0", async_learner="yes", **settings)

@@ -304,7 +304,7 @@ def test_tuple_actions_are_refused_at_construction():
 
 
 def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
-    model = make_model()
+    model = make_model(async_learner=True)  # the learner's own thread, on any machine
 
     def broken(*args):
         raise FloatingPointError("boom")
@@ -316,7 +316,7 @@ def test_a_learner_exception_stops_learn_and_no_thread_outlives_it():
 
 
 def test_keyboard_interrupt_joins_the_learner():
-    model = make_model()
+    model = make_model(async_learner=True)
     with pytest.raises(KeyboardInterrupt):
         model.learn(10_000, callback=Interrupt(after=150))
     assert worker_threads() == []

@@ -173,6 +173,7 @@ def bench_distill(env_id: str, seconds: float, workers: list[int], batch_size: i
             seed=0,
             learner_policy_kwargs=DISTILL_LEARNER,
             target_dprl=None,
+            async_learner=True,  # the workers run free beside a learner thread, as the paper's do
         )
         model.learn(batch_size * 20 * 2)  # fills the replay with real trajectories and runner targets
         distiller = model.distillation.distiller
