@@ -155,6 +155,7 @@ def test_profile_splits_a_run_into_components_that_add_up(tmp_path):
     assert result["n_updates"] > 0 and result["threaded_wall_s"] > 0 and result["synchronous_wall_s"] > 0
     table = (tmp_path / "IMaze-9-v0_ald.md").read_text()
     assert "| learner backward + optimizer |" in table and "Threaded" in table
+    assert result["default_learns_in_thread"] is True and "learns in its thread here" in table  # 640 steps
 
 
 def test_the_default_envs_step_in_subprocesses():

@@ -19,8 +19,9 @@ the cumulative times of the functions that do it:
 
 The profiler slows Python's own calls, not torch's kernels; the shares, not the seconds, compare.
 Two runs without the profiler give the wall-clock: synchronous (``async_learner=False``, as the external
-bench trains, ALD distilling beside each update), and with the learner in its own thread as by default,
-with what that thread did (busy, idle for want of data, waiting on the distill workers).
+bench trains, ALD distilling beside each update), and with the learner in its own thread
+(``async_learner=True``), with what that thread did (busy, idle for want of data, waiting on the distill
+workers). The result also says which of the two the default (``async_learner="auto"``) picks for the entry.
 """
 
 from __future__ import annotations
@@ -100,8 +101,11 @@ def profile_run(
     seconds["acting"] = _cumulative(stats, (VecEnvActing.collect, PoolActing.collect)) - seconds["env"]
     seconds["other"] = total - sum(seconds.values())
     synchronous_wall = _timed_learn(_build(algo, env_id, seed, async_learner=False, **overrides), steps)
-    model = _build(algo, env_id, seed, **overrides)  # as users run it: the learner in its own thread
+    model = _build(algo, env_id, seed, async_learner=True, **overrides)
     wall = _timed_learn(model, steps)
+    default = _build(algo, env_id, seed, **overrides)  # as users build it: which way "auto" goes
+    default_in_thread = default.learns_in_thread
+    default.close()
     loop = model.learner_loop
     return {
         "env": env_id,
@@ -112,6 +116,7 @@ def profile_run(
         "components_s": seconds,
         "synchronous_wall_s": synchronous_wall,
         "threaded_wall_s": wall,
+        "default_learns_in_thread": default_in_thread,
         "threaded_learner": {
             "busy_s": loop.work.total_seconds,
             "idle_s": loop.starved.total_seconds,  # waiting for rollouts
@@ -136,13 +141,15 @@ def markdown(result: dict[str, Any]) -> str:
     for name, seconds in sorted(result["components_s"].items(), key=lambda item: -item[1]):
         lines.append(f"| {name} | {seconds:.1f} | {seconds / total:.0%} |")
     learner = result["threaded_learner"]
+    default = "in its thread" if result["default_learns_in_thread"] else "inline"
     lines += [
         f"| total | {total:.1f} | 100% |",
         "",
-        f"Synchronous, without the profiler: {result['synchronous_wall_s']:.1f} s. Threaded (as by "
-        f"default), without the profiler: {result['threaded_wall_s']:.1f} s; the learner "
+        f"Synchronous, without the profiler: {result['synchronous_wall_s']:.1f} s. Threaded "
+        f"(`async_learner=True`), without the profiler: {result['threaded_wall_s']:.1f} s; the learner "
         f"thread busy {learner['busy_s']:.1f} s, idle {learner['idle_s']:.1f} s, waiting on the distill "
-        f"workers {learner['paced_s']:.1f} s; {result['n_updates']} updates.",
+        f"workers {learner['paced_s']:.1f} s; {result['n_updates']} updates. The default "
+        f"(`async_learner=\"auto\"`) learns {default} here.",
     ]
     return "\n".join(lines) + "\n"
 
