@@ -99,7 +99,8 @@ def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(
     """The settings the side-by-side benchmark measured there (RepeatPrevious fell back to ``default:``);
     ALD's on the two cart-pole tasks: 5 gradient steps per batch and a one-layer learner, on RepeatPrevious
     6 steps, a memory of 8 and a distill process (issue 34); on the noisy-position task an input
-    convolution of 16 steps and the actor distilled twice as fast and often, in a process (issue 33)."""
+    convolution of 16 steps and the actor distilled twice as fast and often, in a process (issue 33); the
+    velocity-only task keeps the distill thread that the default had when it was measured."""
     pytest.importorskip("popgym")
 
     config = yaml.safe_load((EXPERIMENTS / f"{name}.yml").read_text())
@@ -107,6 +108,8 @@ def test_the_popgym_entries_are_the_default_entrys_settings_and_build_on_popgym(
     if name.startswith("ald") and "CartPole" in env_id:
         expected["n_epochs"] = 5
         expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "n_layers": 1}
+    if name.startswith("ald") and "VelocityOnly" in env_id:
+        del expected["distill_in"]  # measured with a distill thread, before the default took a process
     if name.startswith("ald") and "RepeatPrevious" in env_id:
         expected.update(n_epochs=6, distill_in="process")
         expected["learner_policy_kwargs"] = {**expected["learner_policy_kwargs"], "mem_len": 8}

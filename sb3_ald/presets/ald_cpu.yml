@@ -268,8 +268,10 @@ popgym-VelocityOnlyCartpoleEasy-v0: *velocity_only_cartpole
 # Any other env (rl-zoo3 falls back to this entry): small-budget settings, not tuned per env. 8 envs,
 # T_U 20, batches of one rollout (8 trajectories), 10 gradient steps on each (n_epochs), lr 1e-3 and the
 # duals at 1e-2, TD(lambda 0.8) targets; LSTM 64 actor and a small GTrXL learner (d 64, 2 layers), one
-# distill thread at DpRL 10. Envs with unscaled vector observations want `normalize` too (see
-# CartPoleNoVel-v1).
+# distill worker at DpRL 10, in a process of its own beside each update (issue 34, 2026-12-25): it computes
+# what the thread computes (returns to the digit) in 0.85-0.90x the time on held-out popgym tasks; fewer
+# gradient steps (5 or 6) cost the recall in some seeds (experiments/results/probes/default_entry.jsonl).
+# Envs with unscaled vector observations want `normalize` too (see CartPoleNoVel-v1).
 default:
   policy: LstmPolicy
   n_envs: 8
@@ -286,4 +288,5 @@ default:
   learner_policy: GTrXLPolicy
   learner_policy_kwargs: {d_model: 64, n_layers: 2, n_heads: 4, head_dim: 16, mem_len: 32}
   n_distill_workers: 1
+  distill_in: process
   target_dprl: 10.0
