@@ -77,6 +77,8 @@ def test_the_default_entry_builds_a_small_budget_model_for_any_env(name):
     model = algo_class(env=make_vec_env("CartPole-v1", n_envs=1, vec_env_cls=DummyVecEnv), **kwargs)
     assert model.actors == "vecenv" and model.n_epochs == 10 and model.batch_size == 8
     assert model.dual_learning_rate == 1e-2 and model.vtrace_lambda == 0.8
+    if algo_class is ALD:  # the same distillation as a thread's, in 0.85-0.90x the time (issue 34)
+        assert model.distill_in == "process"
 
 
 @pytest.mark.parametrize("name", SMALL_BUDGET)
