@@ -149,7 +149,7 @@ def markdown(result: dict[str, Any]) -> str:
         f"(`async_learner=True`), without the profiler: {result['threaded_wall_s']:.1f} s; the learner "
         f"thread busy {learner['busy_s']:.1f} s, idle {learner['idle_s']:.1f} s, waiting on the distill "
         f"workers {learner['paced_s']:.1f} s; {result['n_updates']} updates. The default "
-        f"(`async_learner=\"auto\"`) learns {default} here.",
+        f'(`async_learner="auto"`) learns {default} here.',
     ]
     return "\n".join(lines) + "\n"
 
