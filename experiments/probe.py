@@ -37,7 +37,8 @@ STATS = (
     "train/clip_fraction", "train/approx_kl", "train/kl_target", "train/rho_clipped", "train/entropy",
     "train/kl", "train/kl_mean", "train/kl_cov", "train/eta", "train/top_ess",
 )  # fmt: skip
-#: --algo -> (bench external's method, the preset family): the V-MPO entries, or the GTrXL-PPO baseline's
+#: --algo -> (bench external's method, the preset family): the V-MPO entries, ALD's PPO entries, or the
+#: GTrXL-PPO baseline's
 FAMILIES = {
     "ald": ("ald", "ald"),
     "ald-ppo": ("ald-ppo", "ald_ppo"),

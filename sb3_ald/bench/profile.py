@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_ald.paper_envs import machine
+from sb3_ald.threads import learner_thread_pays
 
 
 def _components() -> dict[str, tuple[Callable[..., Any], ...]]:
@@ -103,9 +104,8 @@ def profile_run(
     synchronous_wall = _timed_learn(_build(algo, env_id, seed, async_learner=False, **overrides), steps)
     model = _build(algo, env_id, seed, async_learner=True, **overrides)
     wall = _timed_learn(model, steps)
-    default = _build(algo, env_id, seed, **overrides)  # as users build it: which way "auto" goes
-    default_in_thread = default.learns_in_thread
-    default.close()
+    update_steps = model.batch_size * model.n_steps
+    default_in_thread = learner_thread_pays(model.actors, model.device, update_steps)  # what "auto" picks
     loop = model.learner_loop
     return {
         "env": env_id,
