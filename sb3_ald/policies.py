@@ -488,21 +488,32 @@ class LstmPolicy(RecurrentSequencePolicy):
 
         The state only needs masking where some column resets, so stretches without a reset go
         through one fused LSTM call each. A fused call costs about three single steps (measured on
-        CPU), so when resets are dense the steps run one by one instead.
+        CPU), so when resets are dense the steps run one by one instead, masking only at the steps
+        where some column resets: on a replay sample's few resets that skips most of a step's small
+        ops, forward and backward, and multiplying by ones would change nothing.
         """
         n_steps = features.shape[0]
-        cuts = (th.nonzero(episode_starts[1:].any(dim=1)).flatten() + 1).tolist()
+        resets = episode_starts.any(dim=1).tolist()
+        cuts = [t for t in range(1, n_steps) if resets[t]]
         if 3 * (len(cuts) + 1) <= n_steps:
             outputs = []
             for begin, end in zip([0, *cuts], [*cuts, n_steps], strict=True):
-                output, state = self.lstm(features[begin:end], _mask_lstm_state(state, episode_starts[begin]))
+                if resets[begin]:
+                    state = _mask_lstm_state(state, episode_starts[begin])
+                output, state = self.lstm(features[begin:end], state)
                 outputs.append(output)
             return (outputs[0] if len(outputs) == 1 else th.cat(outputs)), state
+        lstm = self.lstm
+        weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+        h, c = state[0][0], state[1][0]
         steps = []
         for t in range(n_steps):
-            state = self._lstm_step(features[t], _mask_lstm_state(state, episode_starts[t]))
-            steps.append(state[0][0])
-        return th.stack(steps), state
+            if resets[t]:
+                keep = (1.0 - episode_starts[t]).unsqueeze(-1)
+                h, c = h * keep, c * keep
+            h, c = th.lstm_cell(features[t], (h, c), *weights)
+            steps.append(h)
+        return th.stack(steps), (h[None], c[None])
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
         hidden, state = self.lstm_sequence(

@@ -89,6 +89,27 @@ def test_acting_step_by_step_equals_the_sequence_method(name, dense):
             assert action == logits[t, b].argmax().item()
 
 
+@pytest.mark.parametrize("starts_at", ["none", "sparse", "dense"])
+def test_lstm_sequence_resets_only_the_columns_that_start(starts_at):
+    """From a state mid-episode, a column that does not start at the first step keeps its state, whether
+    the sequence runs as fused stretches or step by step: as acting step by step from that state does."""
+    policy, _ = make("lstm")
+    obs, starts = random_batch(policy, dense=starts_at == "dense")
+    starts[0] = th.tensor([0.0, 1.0, 0.0])
+    if starts_at == "none":
+        starts.zero_()
+    gen = th.Generator().manual_seed(1)
+    state = tuple(th.randn(1, 3, policy.lstm_hidden_size, generator=gen) for _ in range(2))
+    with th.no_grad():
+        out = policy.forward_sequence(obs, starts, state)
+        stepped, acting = [], state
+        for t in range(obs.shape[0]):
+            logits, acting = policy.act(obs[t], starts[t], acting)
+            stepped.append(logits)
+    th.testing.assert_close(th.stack(stepped), out.logits, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(out.state, acting, atol=1e-5, rtol=1e-5)
+
+
 @pytest.mark.parametrize("name", POLICIES)
 def test_chunked_sequences_equal_one_call(name):
     policy, _ = make(name)
