@@ -1,0 +1,116 @@
+"""What a distill step's forward and backward cost on an entry's replay samples, against another tree's code.
+
+    python experiments/distill_step.py --env ENV [--against /path/to/older/checkout] [--rounds 30]
+
+The model is the env's CPU preset ALD entry, inline, after three rollouts; the samples are eight draws of
+its distill batch from the replay. A step here is the actor's forward over a sample, the distillation loss
+and its gradients (``DistillStep`` without the Adam step). With ``--against``, the actor's
+``LstmPolicy.lstm_sequence`` is taken from that tree's ``sb3_ald/policies.py`` and the two alternate round
+by round in one process, after a check that they give the same outputs and gradients, bit for bit. One
+torch thread, medians of the rounds; one line per run goes to experiments/results/distill/distill_step.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import statistics
+import subprocess
+import time
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+from sb3_ald import ALD
+from sb3_ald.losses import value_distillation_loss
+from sb3_ald.paper_envs import machine
+from sb3_ald.policies import LstmPolicy
+
+
+def older_lstm_sequence(tree: Path) -> Any:
+    spec = importlib.util.spec_from_file_location("older_policies", tree / "sb3_ald" / "policies.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.LstmPolicy.lstm_sequence
+
+
+def commit_of(tree: Path) -> str:
+    """The tree's commit, or its path where it is not a git checkout."""
+    command = ["git", "-C", str(tree), "rev-parse", "--short", "HEAD"]
+    found = subprocess.run(command, capture_output=True, text=True)
+    return found.stdout.strip() or str(tree)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--env", default="popgym-NoisyPositionOnlyCartPoleEasy-v0")
+    parser.add_argument("--against", type=Path, default=None)
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--out", type=Path, default=Path("experiments/results/distill/distill_step.jsonl"))
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    model = ALD.from_preset(
+        "cpu", args.env, seed=0, async_learner=False, actors="vecenv", distill_in="threads"
+    )
+    model.learn(3 * model.n_envs * model.n_steps)
+    distiller = model.distillation.distiller
+    step, actor = distiller.compute, distiller.compute.actor
+    params = list(actor.parameters())
+    samples = [distiller.replay.sample(distiller.batch_size) for _ in range(8)]
+    versions = {"this tree": LstmPolicy.lstm_sequence}
+    if args.against is not None:
+        versions["against"] = older_lstm_sequence(args.against)
+
+    def forward_backward(version: str, sample: Any) -> tuple[Any, tuple[th.Tensor | None, ...]]:
+        LstmPolicy.lstm_sequence = versions[version]
+        out = actor.forward_sequence(sample.observations, sample.episode_starts, sample.initial_state)
+        policy_kl = actor.action_dist.kl(out.logits, sample.target_logits).mean()
+        value_loss = value_distillation_loss(out.values, actor.value_net.normalise(sample.target_values))
+        loss = step.policy_coef * policy_kl + step.value_coef * value_loss
+        return out, th.autograd.grad(loss, params, allow_unused=True)
+
+    identical = None
+    if args.against is not None:
+        identical = True
+        for sample in samples:
+            (a, grads_a), (b, grads_b) = (forward_backward(v, sample) for v in versions)
+            tensors_a = [a.logits, a.values, *a.state, *(g for g in grads_a if g is not None)]
+            tensors_b = [b.logits, b.values, *b.state, *(g for g in grads_b if g is not None)]
+            identical &= all(th.equal(x, y) for x, y in zip(tensors_a, tensors_b, strict=True))
+    ms: dict[str, list[float]] = {version: [] for version in versions}
+    for _ in range(3):  # warm up
+        for version in versions:
+            forward_backward(version, samples[0])
+    for round_ in range(args.rounds):
+        for version in list(versions)[:: 1 if round_ % 2 else -1]:
+            began = time.perf_counter()
+            for sample in samples:
+                forward_backward(version, sample)
+            ms[version].append((time.perf_counter() - began) / len(samples) * 1e3)
+    LstmPolicy.lstm_sequence = versions["this tree"]
+    record: dict[str, Any] = {
+        "env": args.env,
+        "distill_batch_size": distiller.batch_size,
+        "resets_per_sample": [int(s.episode_starts.any(dim=1).sum()) for s in samples],
+        "ms_this_tree": round(statistics.median(ms["this tree"]), 3),
+    }
+    if args.against is not None:
+        ratios = [old / new for old, new in zip(ms["against"], ms["this tree"], strict=True)]
+        record |= {
+            "against": commit_of(args.against),
+            "ms_against": round(statistics.median(ms["against"]), 3),
+            "speedup_median_of_rounds": round(statistics.median(ratios), 3),
+            "bit_identical": identical,
+        }
+    record |= {"rounds": args.rounds, "machine": machine(), "date": date.today().isoformat()}
+    print(json.dumps(record))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with args.out.open("a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+if __name__ == "__main__":
+    main()
