@@ -3,10 +3,10 @@
     python experiments/distill_step.py --env ENV [--against /path/to/older/checkout] [--rounds 30]
 
 The model is the env's CPU preset ALD entry, inline, after three rollouts; the samples are eight draws of
-its distill batch from the replay. A step here is the actor's forward over a sample, the distillation loss
-and its gradients (``DistillStep`` without the Adam step). With ``--against``, the actor's
+its distill batch from the replay. A step here is ``DistillStep.gradients``: the actor's forward over a
+sample, the distillation loss and its gradients, without the Adam step. With ``--against``, the actor's
 ``LstmPolicy.lstm_sequence`` is taken from that tree's ``sb3_ald/policies.py`` and the two alternate round
-by round in one process, after a check that they give the same outputs and gradients, bit for bit. One
+by round in one process, after a check that they give the same loss and gradients, bit for bit. One
 torch thread, medians of the rounds; one line per run goes to experiments/results/distill/distill_step.jsonl.
 """
 
@@ -25,7 +25,6 @@ from typing import Any
 import torch as th
 
 from sb3_ald import ALD
-from sb3_ald.losses import value_distillation_loss
 from sb3_ald.paper_envs import machine
 from sb3_ald.policies import LstmPolicy
 
@@ -57,29 +56,23 @@ def main() -> None:
     )
     model.learn(3 * model.n_envs * model.n_steps)
     distiller = model.distillation.distiller
-    step, actor = distiller.compute, distiller.compute.actor
-    params = list(actor.parameters())
+    step = distiller.compute
     samples = [distiller.replay.sample(distiller.batch_size) for _ in range(8)]
     versions = {"this tree": LstmPolicy.lstm_sequence}
     if args.against is not None:
         versions["against"] = older_lstm_sequence(args.against)
 
-    def forward_backward(version: str, sample: Any) -> tuple[Any, tuple[th.Tensor | None, ...]]:
+    def forward_backward(version: str, sample: Any) -> list[th.Tensor]:
         LstmPolicy.lstm_sequence = versions[version]
-        out = actor.forward_sequence(sample.observations, sample.episode_starts, sample.initial_state)
-        policy_kl = actor.action_dist.kl(out.logits, sample.target_logits).mean()
-        value_loss = value_distillation_loss(out.values, actor.value_net.normalise(sample.target_values))
-        loss = step.policy_coef * policy_kl + step.value_coef * value_loss
-        return out, th.autograd.grad(loss, params, allow_unused=True)
+        loss, _, _, grads = step.gradients(sample)
+        return [loss, *(g for g in grads if g is not None)]
 
     identical = None
     if args.against is not None:
-        identical = True
-        for sample in samples:
-            (a, grads_a), (b, grads_b) = (forward_backward(v, sample) for v in versions)
-            tensors_a = [a.logits, a.values, *a.state, *(g for g in grads_a if g is not None)]
-            tensors_b = [b.logits, b.values, *b.state, *(g for g in grads_b if g is not None)]
-            identical &= all(th.equal(x, y) for x, y in zip(tensors_a, tensors_b, strict=True))
+        identical = all(
+            all(th.equal(x, y) for x, y in zip(*(forward_backward(v, sample) for v in versions), strict=True))
+            for sample in samples
+        )
     ms: dict[str, list[float]] = {version: [] for version in versions}
     for _ in range(3):  # warm up
         for version in versions:

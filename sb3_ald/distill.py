@@ -104,6 +104,13 @@ class StepOutcome(NamedTuple):
     target_range: tuple[float, float]  # the sample's target values, for the error a run of skips raises
 
 
+class DistillGradients(NamedTuple):
+    loss: th.Tensor
+    policy_kl: th.Tensor
+    value_loss: th.Tensor
+    grads: tuple[th.Tensor | None, ...]  # one per actor parameter (None: unused)
+
+
 class DistillStep:
     """The arithmetic of one distill step: the actor's losses on a replay sample and their Adam step.
 
@@ -118,17 +125,23 @@ class DistillStep:
         self.policy_coef, self.value_coef = policy_coef, value_coef
         self._params = list(actor.parameters())
 
-    def __call__(
-        self, batch: ReplaySample, learning_rate: float, guard: Callable[[], AbstractContextManager]
-    ) -> StepOutcome:
-        """Compute the step on ``batch`` and, if finite, apply it at ``learning_rate`` inside ``guard()``."""
-        began = time.perf_counter()
+    def gradients(self, batch: ReplaySample) -> DistillGradients:
+        """The distillation loss on ``batch`` and its gradients with respect to the actor's parameters."""
         out = self.actor.forward_sequence(batch.observations, batch.episode_starts, batch.initial_state)
         policy_kl = self.actor.action_dist.kl(out.logits, batch.target_logits).mean()
         # the targets are stored unnormalised: normalise them with the actor's current statistics
         value_loss = value_distillation_loss(out.values, self.actor.value_net.normalise(batch.target_values))
         loss = self.policy_coef * policy_kl + self.value_coef * value_loss
-        grads = th.autograd.grad(loss, self._params, allow_unused=True)
+        return DistillGradients(
+            loss, policy_kl, value_loss, th.autograd.grad(loss, self._params, allow_unused=True)
+        )
+
+    def __call__(
+        self, batch: ReplaySample, learning_rate: float, guard: Callable[[], AbstractContextManager]
+    ) -> StepOutcome:
+        """Compute the step on ``batch`` and, if finite, apply it at ``learning_rate`` inside ``guard()``."""
+        began = time.perf_counter()
+        loss, policy_kl, value_loss, grads = self.gradients(batch)
         applied = all_finite([loss, *grads])
         if applied:
             for group in self.optimizer.param_groups:

@@ -123,7 +123,8 @@ def map_state(state: Any, fn: Any) -> Any:
 
 
 def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
-    keep = (1.0 - episode_starts).view(1, -1, 1)
+    """Zero the columns that start an episode, of a state ``[1, B, H]`` or ``[B, H]``."""
+    keep = (1.0 - episode_starts).reshape(-1, 1)
     return state[0] * keep, state[1] * keep
 
 
@@ -469,16 +470,15 @@ class LstmPolicy(RecurrentSequencePolicy):
         zeros = th.zeros(1, n_seq, self.lstm_hidden_size, device=self.device)
         return zeros, zeros.clone()
 
-    def _lstm_step(self, features: th.Tensor, state: LstmState) -> LstmState:
+    def _lstm_cell(self, features: th.Tensor, state: LstmState) -> LstmState:
+        """One LSTM step on a flat state ``[B, H]``."""
         lstm = self.lstm
-        h, c = th.lstm_cell(
-            features,
-            (state[0][0], state[1][0]),
-            lstm.weight_ih_l0,
-            lstm.weight_hh_l0,
-            lstm.bias_ih_l0,
-            lstm.bias_hh_l0,
+        return th.lstm_cell(
+            features, state, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
         )
+
+    def _lstm_step(self, features: th.Tensor, state: LstmState) -> LstmState:
+        h, c = self._lstm_cell(features, (state[0][0], state[1][0]))
         return h[None], c[None]
 
     def lstm_sequence(
@@ -503,17 +503,13 @@ class LstmPolicy(RecurrentSequencePolicy):
                 output, state = self.lstm(features[begin:end], state)
                 outputs.append(output)
             return (outputs[0] if len(outputs) == 1 else th.cat(outputs)), state
-        lstm = self.lstm
-        weights = (lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
-        h, c = state[0][0], state[1][0]
-        steps = []
+        flat, steps = (state[0][0], state[1][0]), []
         for t in range(n_steps):
             if resets[t]:
-                keep = (1.0 - episode_starts[t]).unsqueeze(-1)
-                h, c = h * keep, c * keep
-            h, c = th.lstm_cell(features[t], (h, c), *weights)
-            steps.append(h)
-        return th.stack(steps), (h[None], c[None])
+                flat = _mask_lstm_state(flat, episode_starts[t])
+            flat = self._lstm_cell(features[t], flat)
+            steps.append(flat[0])
+        return th.stack(steps), (flat[0][None], flat[1][None])
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
         hidden, state = self.lstm_sequence(
