@@ -4,9 +4,10 @@
 
 The model is the env's CPU preset ALD entry, inline, after three rollouts; the samples are eight draws of
 its distill batch from the replay. A step here is ``DistillStep.gradients``: the actor's forward over a
-sample, the distillation loss and its gradients, without the Adam step. With ``--against``, the actor's
-``LstmPolicy.lstm_sequence`` is taken from that tree's ``sb3_ald/policies.py`` and the two alternate round
-by round in one process, after a check that they give the same loss and gradients, bit for bit. One
+sample, the distillation loss and its gradients, without the Adam step. With ``--against``, the actor runs
+as that tree's ``LstmPolicy`` (from its ``sb3_ald/policies.py``) and as this tree's, alternating round by
+round in one process, after a check of how far apart their losses and gradients are (bit for bit, or the
+largest difference). One
 torch thread, medians of the rounds; one line per run goes to experiments/results/distill/distill_step.jsonl.
 """
 
@@ -26,14 +27,14 @@ import torch as th
 
 from sb3_ald import ALD
 from sb3_ald.paper_envs import machine
-from sb3_ald.policies import LstmPolicy
 
 
-def older_lstm_sequence(tree: Path) -> Any:
+def older_lstm_policy(tree: Path) -> type:
+    """That tree's ``LstmPolicy`` (its module's own imports come from this tree)."""
     spec = importlib.util.spec_from_file_location("older_policies", tree / "sb3_ald" / "policies.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.LstmPolicy.lstm_sequence
+    return module.LstmPolicy
 
 
 def commit_of(tree: Path) -> str:
@@ -58,21 +59,23 @@ def main() -> None:
     distiller = model.distillation.distiller
     step = distiller.compute
     samples = [distiller.replay.sample(distiller.batch_size) for _ in range(8)]
-    versions = {"this tree": LstmPolicy.lstm_sequence}
+    versions = {"this tree": type(step.actor)}
     if args.against is not None:
-        versions["against"] = older_lstm_sequence(args.against)
+        versions["against"] = older_lstm_policy(args.against)
 
     def forward_backward(version: str, sample: Any) -> list[th.Tensor]:
-        LstmPolicy.lstm_sequence = versions[version]
+        step.actor.__class__ = versions[version]
         loss, _, _, grads = step.gradients(sample)
         return [loss, *(g for g in grads if g is not None)]
 
-    identical = None
+    difference = None
     if args.against is not None:
-        identical = all(
-            all(th.equal(x, y) for x, y in zip(*(forward_backward(v, sample) for v in versions), strict=True))
+        pairs = [
+            pair
             for sample in samples
-        )
+            for pair in zip(*(forward_backward(v, sample) for v in versions), strict=True)
+        ]
+        difference = max((x - y).abs().max().item() for x, y in pairs)
     ms: dict[str, list[float]] = {version: [] for version in versions}
     for _ in range(3):  # warm up
         for version in versions:
@@ -83,7 +86,7 @@ def main() -> None:
             for sample in samples:
                 forward_backward(version, sample)
             ms[version].append((time.perf_counter() - began) / len(samples) * 1e3)
-    LstmPolicy.lstm_sequence = versions["this tree"]
+    step.actor.__class__ = versions["this tree"]
     record: dict[str, Any] = {
         "env": args.env,
         "distill_batch_size": distiller.batch_size,
@@ -96,7 +99,8 @@ def main() -> None:
             "against": commit_of(args.against),
             "ms_against": round(statistics.median(ms["against"]), 3),
             "speedup_median_of_rounds": round(statistics.median(ratios), 3),
-            "bit_identical": identical,
+            "bit_identical": difference == 0.0,
+            "max_difference": difference,
         }
     record |= {"rounds": args.rounds, "machine": machine(), "date": date.today().isoformat()}
     print(json.dumps(record))

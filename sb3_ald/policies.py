@@ -41,10 +41,9 @@ from torch import nn
 
 from sb3_ald.distributions import ActionDistribution, DiagGaussian, env_actions, make_distribution
 from sb3_ald.gtrxl import GTrXL, GTrXLMemory
+from sb3_ald.lstm import LstmState, lstm_over_episodes, mask_lstm_state
 from sb3_ald.observations import check_observation_space, leading_shape, map_obs, obs_batch_size
 from sb3_ald.popart import PopArt
-
-LstmState = tuple[th.Tensor, th.Tensor]  # (h, c), each [1, B, hidden]
 
 
 class SequenceOutput(NamedTuple):
@@ -120,12 +119,6 @@ def map_state(state: Any, fn: Any) -> Any:
         mapped = [map_state(x, fn) for x in state]
         return type(state)(*mapped) if hasattr(state, "_fields") else tuple(mapped)
     return fn(state)
-
-
-def _mask_lstm_state(state: LstmState, episode_starts: th.Tensor) -> LstmState:
-    """Zero the columns that start an episode, of a state ``[1, B, H]`` or ``[B, H]``."""
-    keep = (1.0 - episode_starts).reshape(-1, 1)
-    return state[0] * keep, state[1] * keep
 
 
 #: Adam's options that choose its implementation: a user who sets one keeps their choice
@@ -470,46 +463,24 @@ class LstmPolicy(RecurrentSequencePolicy):
         zeros = th.zeros(1, n_seq, self.lstm_hidden_size, device=self.device)
         return zeros, zeros.clone()
 
-    def _lstm_cell(self, features: th.Tensor, state: LstmState) -> LstmState:
-        """One LSTM step on a flat state ``[B, H]``."""
-        lstm = self.lstm
-        return th.lstm_cell(
-            features, state, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
-        )
-
     def _lstm_step(self, features: th.Tensor, state: LstmState) -> LstmState:
-        h, c = self._lstm_cell(features, (state[0][0], state[1][0]))
+        lstm = self.lstm
+        h, c = th.lstm_cell(
+            features,
+            (state[0][0], state[1][0]),
+            lstm.weight_ih_l0,
+            lstm.weight_hh_l0,
+            lstm.bias_ih_l0,
+            lstm.bias_hh_l0,
+        )
         return h[None], c[None]
 
     def lstm_sequence(
         self, features: th.Tensor, episode_starts: th.Tensor, state: LstmState
     ) -> tuple[th.Tensor, LstmState]:
-        """LSTM over [T, B, F] features, resetting the state where an episode starts.
-
-        The state only needs masking where some column resets, so stretches without a reset go
-        through one fused LSTM call each. A fused call costs about three single steps (measured on
-        CPU), so when resets are dense the steps run one by one instead, masking only at the steps
-        where some column resets: on a replay sample's few resets that skips most of a step's small
-        ops, forward and backward, and multiplying by ones would change nothing.
-        """
-        n_steps = features.shape[0]
-        resets = episode_starts.any(dim=1).tolist()
-        cuts = [t for t in range(1, n_steps) if resets[t]]
-        if 3 * (len(cuts) + 1) <= n_steps:
-            outputs = []
-            for begin, end in zip([0, *cuts], [*cuts, n_steps], strict=True):
-                if resets[begin]:
-                    state = _mask_lstm_state(state, episode_starts[begin])
-                output, state = self.lstm(features[begin:end], state)
-                outputs.append(output)
-            return (outputs[0] if len(outputs) == 1 else th.cat(outputs)), state
-        flat, steps = (state[0][0], state[1][0]), []
-        for t in range(n_steps):
-            if resets[t]:
-                flat = _mask_lstm_state(flat, episode_starts[t])
-            flat = self._lstm_cell(features[t], flat)
-            steps.append(flat[0])
-        return th.stack(steps), (flat[0][None], flat[1][None])
+        """LSTM over [T, B, F] features, resetting the state where an episode starts
+        (:func:`~sb3_ald.lstm.lstm_over_episodes`: one fused call, however the episodes fall)."""
+        return lstm_over_episodes(self.lstm, features, episode_starts, state)
 
     def forward_sequence(self, obs: th.Tensor, episode_starts: th.Tensor, state: LstmState) -> SequenceOutput:
         hidden, state = self.lstm_sequence(
@@ -521,7 +492,7 @@ class LstmPolicy(RecurrentSequencePolicy):
         self, obs: th.Tensor, episode_starts: th.Tensor | None, state: LstmState
     ) -> tuple[th.Tensor, LstmState]:
         if episode_starts is not None:
-            state = _mask_lstm_state(state, episode_starts)
+            state = mask_lstm_state(state, episode_starts)
         state = self._lstm_step(self._features(obs, leading_shape(obs, 1)), state)
         return self._head(state[0][0]), state
 
