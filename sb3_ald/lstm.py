@@ -115,18 +115,16 @@ def _final_state(
     and its final cell is what each step of the piece writes (``i * g``) times the forget gates of the
     steps after it: the gates come from the inputs and the outputs before each step, in one pass.
     """
-    final_c = c[: outputs.shape[1]]
-    columns, lengths = pieces.cut_columns, pieces.last_lengths
-    if len(columns):
-        span = int(lengths.max())
-        offset = th.arange(span, device=outputs.device)[:, None]
-        first = span - lengths[None]  # where each last piece begins, right-aligned in the span
-        previous = outputs[-span - 1 : -1, columns] * (offset > first)[..., None]  # zero at a piece's start
-        gates = nn.functional.linear(features[-span:, columns], lstm.weight_ih_l0, lstm.bias_ih_l0)
-        gates = gates + nn.functional.linear(previous, lstm.weight_hh_l0, lstm.bias_hh_l0)
-        in_gate, forget_gate, cell_gate, _ = gates.chunk(4, dim=-1)
-        written = th.sigmoid(in_gate) * th.tanh(cell_gate) * (offset >= first)[..., None]
-        forget = th.sigmoid(forget_gate)
-        kept_after = th.cat([forget[1:].flip(0).cumprod(0).flip(0), th.ones_like(forget[:1])])
-        final_c = final_c.index_put((columns,), (written * kept_after).sum(0))
+    columns, lengths = pieces.cut_columns, pieces.last_lengths  # some column is cut: there are pieces
+    span = int(lengths.max())
+    offset = th.arange(span, device=outputs.device)[:, None]
+    first = span - lengths[None]  # where each last piece begins, right-aligned in the span
+    previous = outputs[-span - 1 : -1, columns] * (offset > first)[..., None]  # zero at a piece's start
+    gates = nn.functional.linear(features[-span:, columns], lstm.weight_ih_l0, lstm.bias_ih_l0)
+    gates = gates + nn.functional.linear(previous, lstm.weight_hh_l0, lstm.bias_hh_l0)
+    in_gate, forget_gate, cell_gate, _ = gates.chunk(4, dim=-1)
+    written = th.sigmoid(in_gate) * th.tanh(cell_gate) * (offset >= first)[..., None]
+    forget = th.sigmoid(forget_gate)
+    kept_after = th.cat([forget[1:].flip(0).cumprod(0).flip(0), th.ones_like(forget[:1])])
+    final_c = c[: outputs.shape[1]].index_put((columns,), (written * kept_after).sum(0))
     return outputs[-1][None], final_c[None]

@@ -4,7 +4,8 @@ Every policy follows one recurrent contract, so the algorithms never look inside
 
 - ``initial_state(n)``: the state ``forward_sequence`` starts from, for ``n`` sequences;
 - ``forward_sequence(obs [T, B, ...], episode_starts [T, B], state)``: logits, PopArt-normalised
-  values and the final state for a whole trajectory batch in one call (training, learner runner);
+  values and the final state (detached: no gradient crosses from one batch into the next) for a whole
+  trajectory batch in one call (training, learner runner);
 - ``act(obs [B, ...], episode_starts [B] or None, state)``: one acting step, logits only, on the lean
   path that batch-1 actors run (None: no episode starts); ``predict`` wraps it with SB3's signature.
 
