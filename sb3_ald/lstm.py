@@ -53,10 +53,9 @@ def cut_at_episode_starts(episode_starts: th.Tensor) -> Pieces | None:
     column = np.concatenate([np.arange(n_columns), rest_column])
     begin = np.concatenate([np.zeros(n_columns, dtype=np.int64), rest_begin])
     # a piece ends where the next one of its column begins, or at the sequence's end
-    end = np.full(len(begin), n_steps)
+    end, last = np.full(len(begin), n_steps), np.arange(n_columns)  # last: each column's last piece
     for index, (b, t) in enumerate(zip(rest_column, rest_begin, strict=True)):
-        previous = b if index == 0 or rest_column[index - 1] != b else n_columns + index - 1
-        end[previous] = t
+        end[last[b]], last[b] = t, n_columns + index
     lengths = end - begin
     length, n_pieces = int(lengths.max()), len(begin)
     offset = np.arange(length)[:, None]
@@ -65,9 +64,6 @@ def cut_at_episode_starts(episode_starts: th.Tensor) -> Pieces | None:
     write = np.empty(n_steps * n_columns, dtype=np.int64)
     valid = offset < lengths[None]
     write[read[valid]] = (offset * n_pieces + np.arange(n_pieces)[None])[valid]
-    last = np.arange(n_columns)
-    for index, b in enumerate(rest_column):
-        last[b] = n_columns + index
     cut = np.flatnonzero(last >= n_columns)
     device = episode_starts.device
     return Pieces(
